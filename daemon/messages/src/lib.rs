@@ -13,14 +13,13 @@
 
 pub mod payloads;
 pub mod services;
-pub mod shell;
 mod shutdown;
 
 pub use iceoryx2;
 pub use payloads::*;
 pub use services::{
-    DEFAULT_NAMESPACE, FRAME_QOS, Inlet, OperatorService, Outlet, STATE_QOS, Services, Stream,
-    StreamQos, events, names,
+    CommandClient, CommandServer, CommandService, DEFAULT_NAMESPACE, FRAME_QOS, Inlet,
+    OperatorService, Outlet, STATE_QOS, Services, Stream, StreamQos, TrackerService, events, names,
 };
 pub use shutdown::Shutdown;
 
@@ -69,6 +68,10 @@ pub enum MessageError {
         #[source]
         source: Source,
     },
+    #[error("nobody answers on {service:?} (is the process that serves it running?)")]
+    NoServer { service: String },
+    #[error("no answer on {service:?} within {after:?}")]
+    NoAnswer { service: String, after: Duration },
     #[error("creating or waiting on the WaitSet failed")]
     Wait(#[source] Source),
     #[error("installing the SIGTERM/SIGINT handlers failed")]

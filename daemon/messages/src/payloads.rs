@@ -155,6 +155,8 @@ impl TrackingState {
 #[type_name("VservoTrackedFeatures")]
 pub struct TrackedFeatures {
     pub stamp: Stamp,
+    /// When the camera published the frame (camera-stage latency = this − capture time).
+    pub frame_publish_time_ns: u64,
     /// When the tracker published this (CLOCK_MONOTONIC, ns).
     pub publish_time_ns: u64,
     /// [`TrackingState`] code.
@@ -171,6 +173,8 @@ pub struct TrackedFeatures {
 #[type_name("VservoPoseEstimate")]
 pub struct PoseEstimate {
     pub stamp: Stamp,
+    /// When the camera published the frame.
+    pub frame_publish_time_ns: u64,
     pub publish_time_ns: u64,
     /// [`TrackingState`] code; the pose is meaningful in Tracking and Coasting only.
     pub tracking_state: u32,
@@ -466,6 +470,77 @@ pub struct OperatorResponse {
     pub status: ControllerStatus,
 }
 
+/// The camera velocity screw the controller commanded for a frame, in the camera frame
+/// (cm/s, rad/s: `[vx, vy, vz, ωx, ωy, ωz]`). The tracker's EKF takes it as the known input of
+/// its prediction (`ekf.motion_model = "camera_input"`), so the windows follow the arm's motion.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("VservoCameraVelocity")]
+pub struct CameraVelocity {
+    /// The frame the command was computed from.
+    pub stamp: Stamp,
+    pub publish_time_ns: u64,
+    pub screw: [f64; 6],
+}
+
+/// Ground truth of the simulated cell, published by the cell on every bus cycle: what the
+/// `sim` camera source renders, and what tests compare the estimates with.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("VservoSimTruth")]
+pub struct SimTruth {
+    /// Counts cycles of the cell.
+    pub sequence: u64,
+    /// CLOCK_MONOTONIC time the state holds for.
+    pub time_ns: u64,
+    /// The object in the camera frame: translation (cm) then unit quaternion `[i, j, k, w]`.
+    pub object_in_camera: [f64; 7],
+    /// The joint positions the drives report (rad).
+    pub joint_positions: [f64; MAX_JOINTS],
+    pub joint_count: u32,
+    pub reserved: u32,
+}
+
+/// What a client may ask the tracker.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum TrackerCommand {
+    /// Answer with the current features (they become the servo goal).
+    Teach = 1,
+    /// Drop the track and acquire again from the full frame.
+    Reacquire = 2,
+}
+
+impl TrackerCommand {
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::Teach),
+            2 => Some(Self::Reacquire),
+            _ => None,
+        }
+    }
+}
+
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("VservoTrackerRequest")]
+pub struct TrackerRequest {
+    pub command: u32,
+    pub reserved: u32,
+}
+
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("VservoTrackerResponse")]
+pub struct TrackerResponse {
+    pub accepted: u32,
+    pub reserved: u32,
+    pub reason: Text,
+    /// The latest features and pose (for `Teach`: the goal to store).
+    pub features: TrackedFeatures,
+    pub pose: PoseEstimate,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -492,6 +567,8 @@ mod tests {
         assert_eq!(TrackingState::from_code(2), Some(TrackingState::Coasting));
         assert_eq!(GoalKind::from_code(3), Some(GoalKind::Teach));
         assert_eq!(LawCode::from_code(2), Some(LawCode::Ibvs));
+        assert_eq!(TrackerCommand::from_code(1), Some(TrackerCommand::Teach));
+        assert_eq!(TrackerCommand::from_code(7), None);
         for state in [
             JointStreamState::Waiting,
             JointStreamState::Fresh,

@@ -19,6 +19,7 @@
 //!   fire-and-forget: a command is either delivered and answered or the client gets an error.
 
 use std::fmt::Debug;
+use std::time::{Duration, Instant};
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -29,8 +30,8 @@ use iceoryx2::service::port_factory::{event, publish_subscribe, request_response
 
 use crate::MessageError;
 use crate::payloads::{
-    FrameHeader, JointSetpoint, JointState, OperatorRequest, OperatorResponse, PoseEstimate,
-    TrackedFeatures,
+    CameraVelocity, FrameHeader, JointSetpoint, JointState, OperatorRequest, OperatorResponse,
+    PoseEstimate, SimTruth, TrackedFeatures, TrackerRequest, TrackerResponse,
 };
 
 /// Service names below the namespace (`<namespace>/<name>`).
@@ -40,6 +41,14 @@ pub mod names {
     pub const POSE: &str = "tracker/pose";
     pub const JOINT_SETPOINTS: &str = "controller/joint-setpoints";
     pub const JOINT_STATES: &str = "joints/states";
+    /// The commanded camera screw per frame (controller → tracker EKF).
+    pub const CAMERA_VELOCITY: &str = "controller/camera-velocity";
+    /// Ground truth of the simulated cell (cell → `sim` camera source, tests).
+    pub const SIM_TRUTH: &str = "sim/truth";
+    /// Request-response: teach / re-acquire (controller → tracker); responses on
+    /// [`TRACKER_RESPONSES`].
+    pub const TRACKER: &str = "tracker/commands";
+    pub const TRACKER_RESPONSES: &str = "tracker/responses";
     /// Request-response; its request event has the same name, its response event
     /// [`OPERATOR_RESPONSES`].
     pub const OPERATOR: &str = "operator/commands";
@@ -260,14 +269,184 @@ impl<P: Debug + ZeroCopySend + Copy + 'static, H: Debug + ZeroCopySend + Default
     }
 }
 
-/// The operator request-response service plus its two event services (requests wake the
-/// server, responses wake the clients).
+/// A request-response service plus its two event services (requests wake the server,
+/// responses wake the clients). One server; [`OPERATOR_MAX_CLIENTS`] clients.
 #[derive(Debug)]
-pub struct OperatorService {
-    pub commands:
-        request_response::PortFactory<ipc::Service, OperatorRequest, (), OperatorResponse, ()>,
+pub struct CommandService<Req: Debug + ZeroCopySend + 'static, Resp: Debug + ZeroCopySend + 'static>
+{
+    name: String,
+    pub commands: request_response::PortFactory<ipc::Service, Req, (), Resp, ()>,
     pub request_event: event::PortFactory<ipc::Service>,
     pub response_event: event::PortFactory<ipc::Service>,
+}
+
+/// The operator commands (server: the controller; clients: `vservoctl`).
+pub type OperatorService = CommandService<OperatorRequest, OperatorResponse>;
+/// The tracker's commands (server: the tracker; client: the controller).
+pub type TrackerService = CommandService<TrackerRequest, TrackerResponse>;
+
+/// The answering end of a [`CommandService`]: attach [`CommandServer::listener`] to the
+/// WaitSet, then call [`CommandServer::answer_pending`] when it fires.
+#[derive(Debug)]
+pub struct CommandServer<Req: Debug + ZeroCopySend + 'static, Resp: Debug + ZeroCopySend + 'static>
+{
+    service: String,
+    server: iceoryx2::port::server::Server<ipc::Service, Req, (), Resp, ()>,
+    pub listener: Listener<ipc::Service>,
+    response_notifier: Notifier<ipc::Service>,
+}
+
+/// The asking end of a [`CommandService`].
+#[derive(Debug)]
+pub struct CommandClient<Req: Debug + ZeroCopySend + 'static, Resp: Debug + ZeroCopySend + 'static>
+{
+    service: String,
+    commands: request_response::PortFactory<ipc::Service, Req, (), Resp, ()>,
+    client: iceoryx2::port::client::Client<ipc::Service, Req, (), Resp, ()>,
+    request_notifier: Notifier<ipc::Service>,
+    response_listener: Listener<ipc::Service>,
+}
+
+impl<Req, Resp> CommandService<Req, Resp>
+where
+    Req: Debug + ZeroCopySend + Copy + Default + 'static,
+    Resp: Debug + ZeroCopySend + Copy + Default + 'static,
+{
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Whether a server is answering now (`vservoctl` says "daemon not running" otherwise).
+    pub fn has_server(&self) -> bool {
+        self.commands.dynamic_config().number_of_servers() > 0
+    }
+
+    pub fn server(&self) -> Result<CommandServer<Req, Resp>, MessageError> {
+        let server = self
+            .commands
+            .server_builder()
+            .create()
+            .map_err(|source| MessageError::port(&self.name, "server", source))?;
+        let listener = self
+            .request_event
+            .listener_builder()
+            .create()
+            .map_err(|source| MessageError::port(&self.name, "listener", source))?;
+        let response_notifier = self
+            .response_event
+            .notifier_builder()
+            .create()
+            .map_err(|source| MessageError::port(&self.name, "notifier", source))?;
+        Ok(CommandServer {
+            service: self.name.clone(),
+            server,
+            listener,
+            response_notifier,
+        })
+    }
+
+    pub fn client(&self) -> Result<CommandClient<Req, Resp>, MessageError> {
+        let client = self
+            .commands
+            .client_builder()
+            .create()
+            .map_err(|source| MessageError::port(&self.name, "client", source))?;
+        let request_notifier = self
+            .request_event
+            .notifier_builder()
+            .create()
+            .map_err(|source| MessageError::port(&self.name, "notifier", source))?;
+        let response_listener = self
+            .response_event
+            .listener_builder()
+            .create()
+            .map_err(|source| MessageError::port(&self.name, "listener", source))?;
+        Ok(CommandClient {
+            service: self.name.clone(),
+            commands: self.commands.clone(),
+            client,
+            request_notifier,
+            response_listener,
+        })
+    }
+}
+
+impl<Req, Resp> CommandServer<Req, Resp>
+where
+    Req: Debug + ZeroCopySend + Copy + Default + 'static,
+    Resp: Debug + ZeroCopySend + Copy + Default + 'static,
+{
+    /// Answers every pending request with `handler`, without blocking; returns how many.
+    pub fn answer_pending(
+        &self,
+        mut handler: impl FnMut(&Req) -> Resp,
+    ) -> Result<usize, MessageError> {
+        let mut answered = 0;
+        while let Some(request) = self
+            .server
+            .receive()
+            .map_err(|source| MessageError::receive(&self.service, source))?
+        {
+            let response = handler(request.payload());
+            request
+                .send_copy(response)
+                .map_err(|source| MessageError::send(&self.service, source))?;
+            answered += 1;
+        }
+        if answered > 0 {
+            self.response_notifier
+                .notify_with_custom_event_id(events::DATA)
+                .map_err(|source| MessageError::send(&self.service, source))?;
+        }
+        Ok(answered)
+    }
+}
+
+impl<Req, Resp> CommandClient<Req, Resp>
+where
+    Req: Debug + ZeroCopySend + Copy + Default + 'static,
+    Resp: Debug + ZeroCopySend + Copy + Default + 'static,
+{
+    /// Sends `request` and waits up to `timeout` for its answer. No server: an error at
+    /// once, nothing sent.
+    pub fn call(&self, request: Req, timeout: Duration) -> Result<Resp, MessageError> {
+        if self.commands.dynamic_config().number_of_servers() == 0 {
+            return Err(MessageError::NoServer {
+                service: self.service.clone(),
+            });
+        }
+        // Old wake-ups (answers to other clients) must not end this wait early.
+        self.response_listener
+            .try_wait(|_| {})
+            .map_err(|source| MessageError::receive(&self.service, source))?;
+        let pending = self
+            .client
+            .send_copy(request)
+            .map_err(|source| MessageError::send(&self.service, source))?;
+        self.request_notifier
+            .notify_with_custom_event_id(events::DATA)
+            .map_err(|source| MessageError::send(&self.service, source))?;
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(response) = pending
+                .receive()
+                .map_err(|source| MessageError::receive(&self.service, source))?
+            {
+                return Ok(*response.payload());
+            }
+            let remaining = deadline.saturating_duration_since(Instant::now());
+            if remaining.is_zero() {
+                return Err(MessageError::NoAnswer {
+                    service: self.service.clone(),
+                    after: timeout,
+                });
+            }
+            // Responses to any client wake every client's listener; re-check ours.
+            self.response_listener
+                .timed_wait(|_| {}, remaining.min(Duration::from_millis(50)))
+                .map_err(|source| MessageError::receive(&self.service, source))?;
+        }
+    }
 }
 
 /// Opens the services of one vservo instance.
@@ -376,13 +555,30 @@ impl<'node> Services<'node> {
         self.state_stream(names::JOINT_STATES)
     }
 
-    /// The operator command service (server: the controller; clients: `vservoctl`).
-    pub fn operator(&self) -> Result<OperatorService, MessageError> {
-        let full = self.full_name(names::OPERATOR);
+    /// Commanded camera screws from the controller, one per frame.
+    pub fn camera_velocity(&self) -> Result<Stream<CameraVelocity, ()>, MessageError> {
+        self.state_stream(names::CAMERA_VELOCITY)
+    }
+
+    /// Ground truth of the simulated cell, one per cell cycle.
+    pub fn sim_truth(&self) -> Result<Stream<SimTruth, ()>, MessageError> {
+        self.state_stream(names::SIM_TRUTH)
+    }
+
+    fn command_service<Req, Resp>(
+        &self,
+        name: &str,
+        responses: &str,
+    ) -> Result<CommandService<Req, Resp>, MessageError>
+    where
+        Req: Debug + ZeroCopySend + Copy + Default + 'static,
+        Resp: Debug + ZeroCopySend + Copy + Default + 'static,
+    {
+        let full = self.full_name(name);
         let commands = self
             .node
             .service_builder(&service_name(&full)?)
-            .request_response::<OperatorRequest, OperatorResponse>()
+            .request_response::<Req, Resp>()
             .enable_safe_overflow_for_requests(false)
             .enable_safe_overflow_for_responses(false)
             .enable_fire_and_forget_requests(false)
@@ -393,12 +589,23 @@ impl<'node> Services<'node> {
             .open_or_create()
             .map_err(|source| MessageError::service(&full, "request-response", source))?;
         let request_event = open_event(self.node, &full, OPERATOR_MAX_CLIENTS, 1)?;
-        let responses = self.full_name(names::OPERATOR_RESPONSES);
+        let responses = self.full_name(responses);
         let response_event = open_event(self.node, &responses, 1, OPERATOR_MAX_CLIENTS)?;
-        Ok(OperatorService {
+        Ok(CommandService {
+            name: full,
             commands,
             request_event,
             response_event,
         })
+    }
+
+    /// The operator command service (server: the controller; clients: `vservoctl`).
+    pub fn operator(&self) -> Result<OperatorService, MessageError> {
+        self.command_service(names::OPERATOR, names::OPERATOR_RESPONSES)
+    }
+
+    /// The tracker's command service (server: the tracker; client: the controller).
+    pub fn tracker_commands(&self) -> Result<TrackerService, MessageError> {
+        self.command_service(names::TRACKER, names::TRACKER_RESPONSES)
     }
 }

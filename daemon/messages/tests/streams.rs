@@ -116,6 +116,9 @@ fn every_service_opens_with_one_set_of_settings_from_two_nodes() {
         services.joint_setpoints().unwrap();
         services.joint_states().unwrap();
         services.operator().unwrap();
+        services.tracker_commands().unwrap();
+        services.camera_velocity().unwrap();
+        services.sim_truth().unwrap();
     }
     let services = Services::new(&first, &namespace);
     assert_eq!(

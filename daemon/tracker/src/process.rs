@@ -4,12 +4,11 @@
 //! publish `TrackedFeatures` and `PoseEstimate` stamped with the frame's sequence and capture
 //! time.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use nalgebra::{Point3, Vector3};
 use serde::Deserialize;
-use vservo_camera_driver::{RealtimeConfig, apply_realtime};
 use vservo_math::camera::{Camera, Distortion, Intrinsics};
 use vservo_math::circle::Circle;
 use vservo_math::ibvs::Screw;
@@ -18,31 +17,12 @@ use vservo_messages::{
     Feature, MessageError, PixelWindow, PoseEstimate, Services, Shutdown, Stamp, TrackedFeatures,
     TrackingState, Wake, monotonic_now_ns, open_node, wait, waitset,
 };
+use vservo_runtime::{RealtimeConfig, apply_realtime};
 
 use crate::{FrameRef, TrackOutput, TrackStatus, Tracker, TrackerConfig, TrackerError};
 
-/// Errors reading the tracker's configuration file; each names the file and the key.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    #[error("cannot read {path:?}")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{path:?}: {source}")]
-    Parse {
-        path: PathBuf,
-        #[source]
-        source: toml::de::Error,
-    },
-    #[error("{path:?}: key `{key}`: {problem}")]
-    Invalid {
-        path: PathBuf,
-        key: &'static str,
-        problem: String,
-    },
-}
+/// Errors name the file and the key (shared by every process's configuration).
+pub use vservo_runtime::ConfigFileError as ConfigError;
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -131,15 +111,8 @@ impl ProcessConfig {
     /// Parses `text` as if read from `path`; the tracker itself is built once to check the
     /// combination (model size, window bounds, EKF settings).
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let raw: RawFile = toml::from_str(text).map_err(|source| ConfigError::Parse {
-            path: path.to_owned(),
-            source,
-        })?;
-        let invalid = |key: &'static str, problem: String| ConfigError::Invalid {
-            path: path.to_owned(),
-            key,
-            problem,
-        };
+        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
+        let invalid = |key: &str, problem: String| ConfigError::invalid(path, key, problem);
         if raw.service.namespace.is_empty() || raw.service.namespace.contains(char::is_whitespace) {
             return Err(invalid(
                 "service.namespace",
@@ -204,11 +177,8 @@ impl ProcessConfig {
                 ),
             ));
         }
-        if raw.realtime.priority > 99 {
-            return Err(invalid(
-                "realtime.priority",
-                "SCHED_FIFO priorities are 1..=99 (0: off)".into(),
-            ));
+        if let Err((key, problem)) = raw.realtime.check() {
+            return Err(invalid(key, problem));
         }
         let camera = Camera::new(intrinsics, Distortion::from_array(raw.camera.distortion));
         Tracker::new(camera, &holes, raw.tracker)
@@ -283,6 +253,7 @@ pub fn features_message(output: &TrackOutput) -> TrackedFeatures {
             sequence: output.sequence,
             capture_time_ns: output.capture_time_ns,
         },
+        frame_publish_time_ns: 0,
         publish_time_ns: 0,
         tracking_state: tracking_state(output.status) as u32,
         count: output.len as u32,
@@ -320,6 +291,7 @@ pub fn pose_message(output: &TrackOutput, tracker: &Tracker, camera_screw: &Scre
             sequence: output.sequence,
             capture_time_ns: output.capture_time_ns,
         },
+        frame_publish_time_ns: 0,
         publish_time_ns: 0,
         tracking_state: tracking_state(output.status) as u32,
         features_used: output.points.valid_count() as u32,
@@ -424,7 +396,9 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<ProcessStats, 
             let mut features_message = features_message(&output);
             let mut pose_message = pose_message(&output, &tracker, &camera_screw);
             let now = monotonic_now_ns();
+            features_message.frame_publish_time_ns = header.publish_time_ns;
             features_message.publish_time_ns = now;
+            pose_message.frame_publish_time_ns = header.publish_time_ns;
             pose_message.publish_time_ns = now;
             features.send_copy(features_message)?;
             poses.send_copy(pose_message)?;

@@ -6,29 +6,10 @@ use std::time::Duration;
 
 use serde::Deserialize;
 use vservo_camera::{AtEnd, CameraConfig, FileSourceConfig, PixelFormat, ReplayRate};
+use vservo_runtime::RealtimeConfig;
 
-/// Errors reading the configuration file.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    #[error("cannot read {path:?}")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{path:?}: {source}")]
-    Parse {
-        path: PathBuf,
-        #[source]
-        source: toml::de::Error,
-    },
-    #[error("{path:?}: key `{key}`: {problem}")]
-    Invalid {
-        path: PathBuf,
-        key: &'static str,
-        problem: String,
-    },
-}
+/// Errors name the file and the key (shared by every process's configuration).
+pub use vservo_runtime::ConfigFileError as ConfigError;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -118,21 +99,6 @@ struct RawFileSource {
     repeat: bool,
 }
 
-/// Real-time options; each one that is refused is reported in one warning and skipped.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RealtimeConfig {
-    /// SCHED_FIFO priority 1..=99 for the capture thread; 0 keeps normal scheduling.
-    #[serde(default)]
-    pub priority: u8,
-    /// CPUs the process may run on; empty keeps the inherited affinity.
-    #[serde(default)]
-    pub cpus: Vec<usize>,
-    /// Lock all current and future memory (mlockall), so no page fault stalls a frame.
-    #[serde(default)]
-    pub lock_memory: bool,
-}
-
 /// Which frame source, with its settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum SourceConfig {
@@ -172,15 +138,8 @@ impl DriverConfig {
 
     /// Parses `text` as if read from `path`.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let raw: RawFile = toml::from_str(text).map_err(|source| ConfigError::Parse {
-            path: path.to_owned(),
-            source,
-        })?;
-        let invalid = |key: &'static str, problem: String| ConfigError::Invalid {
-            path: path.to_owned(),
-            key,
-            problem,
-        };
+        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
+        let invalid = |key: &str, problem: String| ConfigError::invalid(path, key, problem);
         let base = path.parent().unwrap_or(Path::new("."));
 
         if raw.service.namespace.is_empty() || raw.service.namespace.contains(char::is_whitespace) {
@@ -279,18 +238,8 @@ impl DriverConfig {
             }
         };
 
-        if raw.realtime.priority > 99 {
-            return Err(invalid(
-                "realtime.priority",
-                "SCHED_FIFO priorities are 1..=99 (0: off)".into(),
-            ));
-        }
-        let cpu_limit = libc::CPU_SETSIZE as usize;
-        if let Some(cpu) = raw.realtime.cpus.iter().find(|&&cpu| cpu >= cpu_limit) {
-            return Err(invalid(
-                "realtime.cpus",
-                format!("CPU {cpu} is beyond {cpu_limit}"),
-            ));
+        if let Err((key, problem)) = raw.realtime.check() {
+            return Err(invalid(key, problem));
         }
 
         Ok(Self {

@@ -15,7 +15,7 @@ use vservo_messages::{
 };
 
 use crate::config::{DriverConfig, SourceConfig};
-use crate::realtime::apply_realtime;
+use vservo_runtime::apply_realtime;
 
 /// Errors that end the camera process.
 #[derive(Debug, thiserror::Error)]

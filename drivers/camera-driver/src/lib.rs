@@ -7,8 +7,6 @@
 
 pub mod config;
 pub mod driver;
-pub mod realtime;
 
-pub use config::{ConfigError, DriverConfig, RealtimeConfig, SourceConfig};
+pub use config::{ConfigError, DriverConfig, SourceConfig};
 pub use driver::{DriverError, DriverStats, PublishSettings, open_source, publish_frames, run};
-pub use realtime::{RealtimeReport, apply_realtime};

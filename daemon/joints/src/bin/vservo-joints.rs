@@ -9,8 +9,8 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use vservo_joints::process::{ProcessSettings, run};
-use vservo_messages::shell::{error_chain, init_logging};
 use vservo_messages::{DEFAULT_NAMESPACE, Shutdown};
+use vservo_runtime::shell::{error_chain, init_logging};
 
 #[derive(Parser)]
 #[command(version, about = "Drive the joints over CANopen (vservo joint driver)")]

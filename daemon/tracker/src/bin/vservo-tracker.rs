@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use vservo_messages::Shutdown;
-use vservo_messages::shell::{error_chain, init_logging};
+use vservo_runtime::shell::{error_chain, init_logging};
 use vservo_tracker::process::{ProcessConfig, run};
 
 #[derive(Parser)]

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use vservo_camera_driver::{DriverConfig, run};
 use vservo_messages::Shutdown;
-use vservo_messages::shell::{error_chain, init_logging};
+use vservo_runtime::shell::{error_chain, init_logging};
 
 #[derive(Parser)]
 #[command(

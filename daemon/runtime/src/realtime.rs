@@ -8,7 +8,40 @@ use thread_priority::{
     set_thread_priority_and_policy, thread_native_id,
 };
 
-use crate::config::RealtimeConfig;
+use serde::Deserialize;
+
+/// Real-time options of a process (the `[realtime]` table of its configuration file); each
+/// one that is refused is reported in one warning and skipped.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// SCHED_FIFO priority 1..=99 for the loop thread; 0 keeps normal scheduling.
+    #[serde(default)]
+    pub priority: u8,
+    /// CPUs the process may run on; empty keeps the inherited affinity.
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+    /// Lock all current and future memory (mlockall), so no page fault stalls a cycle.
+    #[serde(default)]
+    pub lock_memory: bool,
+}
+
+impl RealtimeConfig {
+    /// Checks the values; the error names the key below `[realtime]` and the problem.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        if self.priority > 99 {
+            return Err((
+                "realtime.priority",
+                "SCHED_FIFO priorities are 1..=99 (0: off)".into(),
+            ));
+        }
+        let cpu_limit = libc::CPU_SETSIZE as usize;
+        if let Some(cpu) = self.cpus.iter().find(|&&cpu| cpu >= cpu_limit) {
+            return Err(("realtime.cpus", format!("CPU {cpu} is beyond {cpu_limit}")));
+        }
+        Ok(())
+    }
+}
 
 /// What was applied and what was refused, with the reason.
 #[derive(Debug, Default, Clone, PartialEq, Eq)]
@@ -104,6 +137,21 @@ mod tests {
         let rc = unsafe { libc::sched_getaffinity(0, size_of::<libc::cpu_set_t>(), &mut set) };
         assert_eq!(rc, 0);
         set
+    }
+
+    #[test]
+    fn out_of_range_values_name_their_key() {
+        let priority = RealtimeConfig {
+            priority: 120,
+            ..RealtimeConfig::default()
+        };
+        assert_eq!(priority.check().unwrap_err().0, "realtime.priority");
+        let cpus = RealtimeConfig {
+            cpus: vec![100_000],
+            ..RealtimeConfig::default()
+        };
+        assert_eq!(cpus.check().unwrap_err().0, "realtime.cpus");
+        assert!(RealtimeConfig::default().check().is_ok());
     }
 
     #[test]
