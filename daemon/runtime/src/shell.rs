@@ -1,15 +1,29 @@
-//! What every process binary does around its library loop: log through tracing to stderr,
+//! What every process binary does around its library loop: log through tracing (journald or
+//! stderr),
 //! and report a failure as one line.
 
 use std::io::IsTerminal;
 
-/// Logs to stderr, `info` unless `RUST_LOG` says otherwise; colours only on a terminal.
+use tracing_subscriber::EnvFilter;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
+
+/// Logs at `info` unless `RUST_LOG` says otherwise: to journald (structured fields kept)
+/// when systemd connected stderr to the journal (`JOURNAL_STREAM`), else to stderr, with
+/// colours only on a terminal.
 pub fn init_logging() {
+    let filter = || EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    if std::env::var_os("JOURNAL_STREAM").is_some()
+        && let Ok(journald) = tracing_journald::layer()
+    {
+        tracing_subscriber::registry()
+            .with(filter())
+            .with(journald)
+            .init();
+        return;
+    }
     tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
+        .with_env_filter(filter())
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
