@@ -1,8 +1,10 @@
 //! The simulated cell: scenario files, the plant (free camera or arm with joint lag), image
-//! formation, and the single-process closed loop behind `vservo sim`.
+//! formation, the single-process closed loop behind `vservo sim`, and the simulated cell
+//! process (`vservo-sim-cell`: amplifiers on a CAN bus plus the ground truth, [`cell`]).
 
 pub mod amplifier;
 pub mod arm;
+pub mod cell;
 pub mod output;
 pub mod plant;
 pub mod plots;
