@@ -99,17 +99,8 @@ impl ArmPlant {
     }
 }
 
-/// The end-effector screw (E frame) that moves the camera, mounted at `T_EC = (R, t)`, with
-/// the camera screw (C frame): `ω_E = R·ω_C`, `v_E = R·v_C − ω_E × t`.
-pub fn camera_screw_to_end_effector(hand_eye: &Isometry3<f64>, screw_c: &Screw) -> Screw {
-    let r = hand_eye.rotation;
-    let t = hand_eye.translation.vector;
-    let w_e = r * screw_c.fixed_rows::<3>(3).into_owned();
-    let v_c_in_e = r * screw_c.fixed_rows::<3>(0).into_owned();
-    // The end-effector origin is at −t from the camera: v_E = v_C + ω × (−t).
-    let v_e = v_c_in_e - w_e.cross(&t);
-    Vector6::new(v_e.x, v_e.y, v_e.z, w_e.x, w_e.y, w_e.z)
-}
+/// Moved to `vservo_math::robot` (the controller needs it too); re-exported for callers.
+pub use vservo_math::robot::camera_screw_to_end_effector;
 
 impl Plant for ArmPlant {
     fn camera_in_world(&self) -> Isometry3<f64> {

@@ -310,3 +310,32 @@ pub fn end_effector_screw_to_base(r_be: &UnitQuaternion<f64>, screw_e: &Screw) -
     let w = r_be * screw_e.fixed_rows::<3>(3).into_owned();
     Screw::new(v.x, v.y, v.z, w.x, w.y, w.z)
 }
+
+/// The end-effector screw (E frame) that moves the camera, mounted at `T_EC = (R, t)`, with
+/// the camera screw (C frame): `ω_E = R·ω_C`, `v_E = R·v_C − ω_E × t`.
+pub fn camera_screw_to_end_effector(hand_eye: &Isometry3<f64>, screw_c: &Screw) -> Screw {
+    let r = hand_eye.rotation;
+    let t = hand_eye.translation.vector;
+    let w_e = r * screw_c.fixed_rows::<3>(3).into_owned();
+    let v_c_in_e = r * screw_c.fixed_rows::<3>(0).into_owned();
+    // The end-effector origin is at −t from the camera: v_E = v_C + ω × (−t).
+    let v_e = v_c_in_e - w_e.cross(&t);
+    Screw::new(v_e.x, v_e.y, v_e.z, w_e.x, w_e.y, w_e.z)
+}
+
+/// The inverse of [`camera_screw_to_end_effector`]: the camera screw (C frame) an
+/// end-effector screw (E frame) makes, `ω_C = Rᵀ·ω_E`, `v_C = Rᵀ·(v_E + ω_E × t)`.
+pub fn end_effector_screw_to_camera(hand_eye: &Isometry3<f64>, screw_e: &Screw) -> Screw {
+    let r_inv = hand_eye.rotation.inverse();
+    let t = hand_eye.translation.vector;
+    let w_e = screw_e.fixed_rows::<3>(3).into_owned();
+    let v_e = screw_e.fixed_rows::<3>(0).into_owned();
+    let w_c = r_inv * w_e;
+    let v_c = r_inv * (v_e + w_e.cross(&t));
+    Screw::new(v_c.x, v_c.y, v_c.z, w_c.x, w_c.y, w_c.z)
+}
+
+/// `blockdiag(R_BEᵀ, R_BEᵀ) · [v_B; ω_B]`: a base-frame screw expressed in {E}.
+pub fn base_screw_to_end_effector(r_be: &UnitQuaternion<f64>, screw_b: &Screw) -> Screw {
+    end_effector_screw_to_base(&r_be.inverse(), screw_b)
+}

@@ -34,7 +34,10 @@ mod limits;
 
 use nalgebra::{SMatrix, SVector};
 
-pub use arm::{ArmJoint, DhLink, IkOptions, SerialArm, end_effector_screw_to_base};
+pub use arm::{
+    ArmJoint, DhLink, IkOptions, SerialArm, base_screw_to_end_effector,
+    camera_screw_to_end_effector, end_effector_screw_to_base, end_effector_screw_to_camera,
+};
 pub use config::{
     DampingConfig, JointConfig, ModelKind, PoseConfig, Robot, RobotConfig, RobotModel,
 };

@@ -1,0 +1,449 @@
+//! `config/controller.toml`: the service names, the loop period, the robot file and hand-eye
+//! transform, the camera and object model, the law with its gains, the initial goal, and the
+//! safety limits and time-outs. Every error names the file and the key.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use nalgebra::{Isometry3, Point3, Vector6};
+use serde::Deserialize;
+use vservo_math::MAX_FEATURES;
+use vservo_math::camera::{Camera, Distortion, Intrinsics};
+use vservo_math::hvs::HvsConfig;
+use vservo_math::ibvs::IbvsConfig;
+use vservo_math::pbvs::PbvsConfig;
+use vservo_math::pose::isometry_from_pose_vector;
+use vservo_math::robot::{JointVector, PoseConfig, RobotConfig, RobotModel, SerialArm};
+use vservo_math::servo::{LawKind, LawSettings};
+use vservo_runtime::RealtimeConfig;
+
+/// Errors name the file and the key (shared by every process's configuration).
+pub use vservo_runtime::ConfigFileError as ConfigError;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFile {
+    #[serde(default)]
+    service: RawService,
+    #[serde(rename = "loop")]
+    loop_: RawLoop,
+    robot: RawRobot,
+    camera: RawCamera,
+    object: RawObject,
+    #[serde(default)]
+    law: RawLaw,
+    goal: RawGoal,
+    #[serde(default)]
+    safety: SafetyConfig,
+    #[serde(default)]
+    retarget: RetargetConfig,
+    #[serde(default)]
+    realtime: RealtimeConfig,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawService {
+    namespace: String,
+    node_name: String,
+}
+
+impl Default for RawService {
+    fn default() -> Self {
+        Self {
+            namespace: vservo_messages::DEFAULT_NAMESPACE.to_owned(),
+            node_name: "controller".to_owned(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLoop {
+    period_s: f64,
+    #[serde(default = "default_stale_periods")]
+    stale_periods: u32,
+}
+
+fn default_stale_periods() -> u32 {
+    5
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRobot {
+    /// The robot file, relative to this file.
+    file: PathBuf,
+    /// `T_EC`: the camera in the end-effector (flange) frame.
+    #[serde(default)]
+    hand_eye: PoseConfig,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCamera {
+    focal_length: f64,
+    pixel_pitch: [f64; 2],
+    resolution: [u32; 2],
+    principal_point: [f64; 2],
+    #[serde(default)]
+    distortion: [f64; 4],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawObject {
+    /// The feature points (hole centres) in the object frame, cm, in the tracker's order.
+    points: Vec<[f64; 3]>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLaw {
+    #[serde(default)]
+    kind: LawKind,
+    #[serde(default)]
+    pbvs: PbvsConfig,
+    #[serde(default)]
+    ibvs: IbvsConfig,
+    #[serde(default)]
+    hvs: HvsConfig,
+    /// Standard deviation of the tracker's object-velocity estimate (cm/s, rad/s): the PBVS
+    /// feed-forward keeps only motion beyond `pbvs.feed_forward_significance` of these.
+    #[serde(default = "default_object_velocity_sigma")]
+    object_velocity_sigma: [f64; 6],
+}
+
+impl Default for RawLaw {
+    fn default() -> Self {
+        Self {
+            kind: LawKind::default(),
+            pbvs: PbvsConfig::default(),
+            ibvs: IbvsConfig::default(),
+            hvs: HvsConfig::default(),
+            object_velocity_sigma: default_object_velocity_sigma(),
+        }
+    }
+}
+
+fn default_object_velocity_sigma() -> [f64; 6] {
+    [0.5, 0.5, 0.5, 0.02, 0.02, 0.02]
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGoal {
+    /// W* = (X, Y, Z, φ, α, ψ), cm and rad: the object in the desired camera frame.
+    pose: [f64; 6],
+}
+
+/// The safety limits the controller enforces before anything is published.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// No increment may take a joint closer than this to its range end (rad).
+    pub position_margin_rad: f64,
+    /// Fraction of each joint's `max_velocity` (robot file) the controller may command.
+    pub velocity_scale: f64,
+    /// Largest joint acceleration, rad/s², one value per joint (the last repeats).
+    pub max_acceleration: [f64; 6],
+    /// Condition number of the arm Jacobian (linear rows divided by
+    /// `characteristic_length_cm`) above which the motion is slowed down linearly …
+    pub singularity_slowdown: f64,
+    /// … reaching zero here: above it the controller stops (MoveIt Servo's two thresholds).
+    pub singularity_halt: f64,
+    /// Length (cm) that makes the Jacobian dimensionless for the condition number.
+    pub characteristic_length_cm: f64,
+    /// Fewer valid features than this is "features lost".
+    pub min_features: usize,
+    /// Largest standard deviation of the pose translation (cm) / rotation (rad) accepted.
+    pub max_position_sigma_cm: f64,
+    pub max_rotation_sigma_rad: f64,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        Self {
+            position_margin_rad: 0.05,
+            velocity_scale: 0.5,
+            max_acceleration: [6.0; 6],
+            singularity_slowdown: 60.0,
+            singularity_halt: 120.0,
+            characteristic_length_cm: 30.0,
+            min_features: 4,
+            max_position_sigma_cm: 1.0,
+            max_rotation_sigma_rad: 0.05,
+        }
+    }
+}
+
+/// How a retarget is checked before it is accepted.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RetargetConfig {
+    /// The IK towards the goal camera pose must end within these.
+    pub position_tolerance_cm: f64,
+    pub rotation_tolerance_rad: f64,
+    pub max_iterations: usize,
+    /// Every object feature must image at least this far inside the image border (px).
+    pub view_margin_px: f64,
+}
+
+impl Default for RetargetConfig {
+    fn default() -> Self {
+        Self {
+            position_tolerance_cm: 0.05,
+            rotation_tolerance_rad: 0.002,
+            max_iterations: 300,
+            view_margin_px: 10.0,
+        }
+    }
+}
+
+/// The checked configuration of the controller.
+#[derive(Debug, Clone)]
+pub struct ControllerConfig {
+    pub namespace: String,
+    pub node_name: String,
+    /// One frame = one bus cycle.
+    pub period_s: f64,
+    /// Inputs older than this many periods are stale.
+    pub stale_periods: u32,
+    pub robot_name: String,
+    pub arm: SerialArm,
+    pub hand_eye: Isometry3<f64>,
+    pub camera: Camera,
+    pub model: [Point3<f64>; MAX_FEATURES],
+    pub model_len: usize,
+    pub law: LawKind,
+    pub laws: LawSettings,
+    pub object_velocity_sigma: Vector6<f64>,
+    pub goal_pose: Isometry3<f64>,
+    pub safety: SafetyConfig,
+    /// `safety.max_acceleration` spread over the arm's joints.
+    pub max_acceleration: JointVector,
+    pub retarget: RetargetConfig,
+    pub realtime: RealtimeConfig,
+}
+
+impl ControllerConfig {
+    /// Reads and checks `path` (and the robot file it names).
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// The object model's points.
+    pub fn model(&self) -> &[Point3<f64>] {
+        &self.model[..self.model_len]
+    }
+
+    /// The stale time-out: `stale_periods × period_s`.
+    pub fn stale_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.period_s * f64::from(self.stale_periods))
+    }
+
+    /// Parses `text` as if read from `path`; the robot file is read relative to `path`.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
+        let invalid = |key: &str, problem: String| ConfigError::invalid(path, key, problem);
+        let positive = |key: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                Err(invalid(key, "must be a positive number".into()))
+            }
+        };
+        if raw.service.namespace.is_empty() || raw.service.namespace.contains(char::is_whitespace) {
+            return Err(invalid(
+                "service.namespace",
+                "must be non-empty without spaces".into(),
+            ));
+        }
+        if raw.service.node_name.is_empty() {
+            return Err(invalid("service.node_name", "must not be empty".into()));
+        }
+        positive("loop.period_s", raw.loop_.period_s)?;
+        if raw.loop_.stale_periods < 2 {
+            return Err(invalid("loop.stale_periods", "must be at least 2".into()));
+        }
+
+        let robot_path = path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(&raw.robot.file);
+        let robot_config: RobotConfig = vservo_runtime::read_toml(&robot_path)?;
+        let robot = robot_config.validate().map_err(|e| {
+            ConfigError::invalid(&robot_path, e.path.clone(), e.problem.to_string())
+        })?;
+        let arm = match robot.model {
+            RobotModel::Arm(arm) => arm,
+            RobotModel::Free => {
+                return Err(invalid(
+                    "robot.file",
+                    "the controller drives an arm; a \"free\" robot has no joints".into(),
+                ));
+            }
+        };
+        let hand_eye = &raw.robot.hand_eye;
+        if !(hand_eye.position.iter().chain(&hand_eye.rpy)).all(|v| v.is_finite()) {
+            return Err(invalid("robot.hand_eye", "must be finite".into()));
+        }
+
+        let c = &raw.camera;
+        positive("camera.focal_length", c.focal_length)?;
+        positive("camera.pixel_pitch", c.pixel_pitch[0].min(c.pixel_pitch[1]))?;
+        if c.resolution.contains(&0) {
+            return Err(invalid("camera.resolution", "must be positive".into()));
+        }
+        if !c
+            .distortion
+            .iter()
+            .chain(&c.principal_point)
+            .all(|v| v.is_finite())
+        {
+            return Err(invalid("camera.distortion", "must be finite".into()));
+        }
+        let camera = Camera::new(
+            Intrinsics {
+                focal_length: c.focal_length,
+                pixel_pitch: c.pixel_pitch,
+                resolution: c.resolution,
+                principal_point: c.principal_point,
+            },
+            Distortion::from_array(c.distortion),
+        );
+
+        let points = &raw.object.points;
+        if !(4..=MAX_FEATURES).contains(&points.len()) {
+            return Err(invalid(
+                "object.points",
+                format!(
+                    "the model needs 4 to {MAX_FEATURES} points, got {}",
+                    points.len()
+                ),
+            ));
+        }
+        if !points.iter().flatten().all(|v| v.is_finite()) {
+            return Err(invalid("object.points", "must be finite".into()));
+        }
+        let mut model = [Point3::origin(); MAX_FEATURES];
+        for (slot, p) in model.iter_mut().zip(points) {
+            *slot = Point3::from(*p);
+        }
+
+        let law = &raw.law;
+        positive("law.pbvs.gain", law.pbvs.gain)?;
+        positive("law.ibvs.gain", law.ibvs.gain)?;
+        positive("law.hvs.gain", law.hvs.gain)?;
+        if !(0.0..1.0).contains(&law.pbvs.derivative_gain) {
+            return Err(invalid(
+                "law.pbvs.derivative_gain",
+                "must be in [0, 1)".into(),
+            ));
+        }
+        if !law
+            .object_velocity_sigma
+            .iter()
+            .all(|s| s.is_finite() && *s >= 0.0)
+        {
+            return Err(invalid(
+                "law.object_velocity_sigma",
+                "must be finite and >= 0".into(),
+            ));
+        }
+        if !raw.goal.pose.iter().all(|v| v.is_finite()) || raw.goal.pose[2] <= 0.0 {
+            return Err(invalid(
+                "goal.pose",
+                "must be finite with the object in front of the camera (Z > 0)".into(),
+            ));
+        }
+
+        let s = &raw.safety;
+        if !(s.position_margin_rad.is_finite() && s.position_margin_rad >= 0.0) {
+            return Err(invalid("safety.position_margin_rad", "must be >= 0".into()));
+        }
+        if !(s.velocity_scale > 0.0 && s.velocity_scale <= 1.0) {
+            return Err(invalid("safety.velocity_scale", "must be in (0, 1]".into()));
+        }
+        for a in &s.max_acceleration {
+            positive("safety.max_acceleration", *a)?;
+        }
+        positive("safety.singularity_slowdown", s.singularity_slowdown)?;
+        if !(s.singularity_halt > s.singularity_slowdown) {
+            return Err(invalid(
+                "safety.singularity_halt",
+                "must be > safety.singularity_slowdown".into(),
+            ));
+        }
+        positive(
+            "safety.characteristic_length_cm",
+            s.characteristic_length_cm,
+        )?;
+        if s.min_features < 3 || s.min_features > points.len() {
+            return Err(invalid(
+                "safety.min_features",
+                format!("must be in 3..={}", points.len()),
+            ));
+        }
+        positive("safety.max_position_sigma_cm", s.max_position_sigma_cm)?;
+        positive("safety.max_rotation_sigma_rad", s.max_rotation_sigma_rad)?;
+        for i in 0..arm.dof() {
+            let limit = arm.limits().get(i).expect("joint within dof");
+            if limit.upper - limit.lower <= 2.0 * s.position_margin_rad {
+                return Err(invalid(
+                    "safety.position_margin_rad",
+                    format!("leaves no range for joint {i}"),
+                ));
+            }
+        }
+        let r = &raw.retarget;
+        positive("retarget.position_tolerance_cm", r.position_tolerance_cm)?;
+        positive("retarget.rotation_tolerance_rad", r.rotation_tolerance_rad)?;
+        if r.max_iterations == 0 {
+            return Err(invalid(
+                "retarget.max_iterations",
+                "must be at least 1".into(),
+            ));
+        }
+        if !(r.view_margin_px.is_finite() && r.view_margin_px >= 0.0) {
+            return Err(invalid("retarget.view_margin_px", "must be >= 0".into()));
+        }
+        if let Err((key, problem)) = raw.realtime.check() {
+            return Err(invalid(key, problem));
+        }
+
+        let mut max_acceleration = JointVector::zeros();
+        for i in 0..arm.dof() {
+            max_acceleration[i] = s.max_acceleration[i.min(5)];
+        }
+        Ok(Self {
+            namespace: raw.service.namespace,
+            node_name: raw.service.node_name,
+            period_s: raw.loop_.period_s,
+            stale_periods: raw.loop_.stale_periods,
+            robot_name: robot.name,
+            arm,
+            hand_eye: raw.robot.hand_eye.to_isometry(),
+            camera,
+            model,
+            model_len: points.len(),
+            law: law.kind,
+            laws: LawSettings {
+                pbvs: law.pbvs,
+                ibvs: law.ibvs,
+                hvs: law.hvs,
+            },
+            object_velocity_sigma: Vector6::from(law.object_velocity_sigma),
+            goal_pose: isometry_from_pose_vector(&Vector6::from(raw.goal.pose)),
+            safety: raw.safety,
+            max_acceleration,
+            retarget: raw.retarget,
+            realtime: raw.realtime,
+        })
+    }
+}

@@ -1,0 +1,189 @@
+//! The controller process as a library (the `vservo-controller` binary is a thin wrapper; the
+//! tests run the same code): subscribe to FEATURES, POSE and JOINT_STATES, serve OPERATOR,
+//! sleep in one WaitSet (no polling) with the stale deadline as time-out, run one controller
+//! step per frame whose features and pose both arrived, and publish the set point, then the
+//! commanded camera screw.
+
+use std::time::Duration;
+
+use vservo_messages::{
+    ControllerState, MessageError, PoseEstimate, Services, Shutdown, TrackedFeatures, Wake,
+    monotonic_now_ns, open_node, wait, waitset,
+};
+use vservo_runtime::apply_realtime;
+
+use crate::{Controller, ControllerConfig, Output};
+
+/// Errors that end the controller process.
+#[derive(Debug, thiserror::Error)]
+pub enum ProcessError {
+    #[error(transparent)]
+    Messages(#[from] MessageError),
+}
+
+/// What the process did, printed on exit.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct ProcessStats {
+    /// Frames stepped (features and pose of the same frame).
+    pub frames: u64,
+    /// Set points published (frames and stop ramps on the timer).
+    pub setpoints: u64,
+    /// Operator requests answered.
+    pub requests: u64,
+    /// Frames skipped because features and pose of that frame did not both arrive.
+    pub unpaired: u64,
+}
+
+impl std::fmt::Display for ProcessStats {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "stepped {} frames, published {} set points, answered {} requests, unpaired {}",
+            self.frames, self.setpoints, self.requests, self.unpaired
+        )
+    }
+}
+
+fn wait_error(source: impl std::error::Error + Send + Sync + 'static) -> MessageError {
+    MessageError::Wait(Box::new(source))
+}
+
+/// The whole process: real-time options, node, services, then one step per frame until
+/// SIGTERM/SIGINT.
+pub fn run(config: &ControllerConfig, shutdown: &Shutdown) -> Result<ProcessStats, ProcessError> {
+    apply_realtime(&config.realtime);
+    let mut controller = Controller::new(config.clone());
+    controller.start();
+    let (node, cleaned) = open_node(&config.node_name)?;
+    if cleaned > 0 {
+        tracing::info!(cleaned, "removed the resources of dead iceoryx2 nodes");
+    }
+    let services = Services::new(&node, &config.namespace);
+    let features_stream = services.features()?;
+    let pose_stream = services.pose()?;
+    let joints_stream = services.joint_states()?;
+    let features = features_stream.inlet()?;
+    let poses = pose_stream.inlet()?;
+    let joints = joints_stream.inlet()?;
+    let setpoints = services.joint_setpoints()?.outlet()?;
+    let camera_velocity = services.camera_velocity()?.outlet()?;
+    let operator = services.operator()?.server()?;
+
+    let waitset = waitset()?;
+    let _guards = [
+        waitset
+            .attach_notification(&features.listener)
+            .map_err(wait_error)?,
+        waitset
+            .attach_notification(&poses.listener)
+            .map_err(wait_error)?,
+        waitset
+            .attach_notification(&joints.listener)
+            .map_err(wait_error)?,
+        waitset
+            .attach_notification(&operator.listener)
+            .map_err(wait_error)?,
+        waitset.attach_notification(shutdown).map_err(wait_error)?,
+    ];
+    let listeners = [
+        &features.listener,
+        &poses.listener,
+        &joints.listener,
+        &operator.listener,
+    ];
+    tracing::info!(
+        namespace = %config.namespace,
+        robot = %config.robot_name,
+        law = controller.law().name(),
+        setpoints = setpoints.service(),
+        "controller ready"
+    );
+
+    let period = Duration::from_secs_f64(config.period_s);
+    let stale = config.stale_timeout();
+    let publish = |output: &Output, controller: &mut Controller| -> Result<(), MessageError> {
+        let mut setpoint = output.setpoint;
+        let mut screw = output.camera_velocity;
+        setpoint.publish_time_ns = monotonic_now_ns();
+        setpoints.send_copy(setpoint)?;
+        controller.note_published(setpoint.publish_time_ns);
+        screw.publish_time_ns = monotonic_now_ns();
+        camera_velocity.send_copy(screw)?;
+        Ok(())
+    };
+
+    let mut stats = ProcessStats::default();
+    let mut newest_features: Option<TrackedFeatures> = None;
+    let mut newest_pose: Option<PoseEstimate> = None;
+    let mut last_stepped: Option<u64> = None;
+    loop {
+        // Stopping ramps continue on the timer when no frame comes; otherwise the stale
+        // deadline is the only reason to wake without data.
+        let timeout = match controller.state() {
+            ControllerState::Stopping | ControllerState::Fault => period,
+            _ => stale,
+        };
+        match wait(&waitset, &listeners, shutdown, timeout)? {
+            Wake::Shutdown => break,
+            Wake::DeadlinePassed => {
+                if let Some(output) = controller.tick(monotonic_now_ns()) {
+                    let output = *output;
+                    publish(&output, &mut controller)?;
+                    stats.setpoints += 1;
+                }
+                continue;
+            }
+            Wake::Notified(activity) => {
+                if activity.peer_died {
+                    tracing::warn!("a publisher of the controller's inputs died");
+                }
+            }
+        }
+        while let Some(sample) = joints
+            .subscriber
+            .receive()
+            .map_err(|e| MessageError::receive(joints_stream.name(), e))?
+        {
+            controller.observe_joints(sample.payload());
+        }
+        while let Some(sample) = features
+            .subscriber
+            .receive()
+            .map_err(|e| MessageError::receive(features_stream.name(), e))?
+        {
+            newest_features = Some(*sample.payload());
+        }
+        while let Some(sample) = poses
+            .subscriber
+            .receive()
+            .map_err(|e| MessageError::receive(pose_stream.name(), e))?
+        {
+            newest_pose = Some(*sample.payload());
+        }
+        if let (Some(f), Some(p)) = (&newest_features, &newest_pose) {
+            let sequence = f.stamp.sequence;
+            let fresh = last_stepped.is_none_or(|last| sequence > last);
+            if fresh && p.stamp.sequence == sequence {
+                let output = *controller.step(f, p, monotonic_now_ns());
+                publish(&output, &mut controller)?;
+                if let Some(last) = last_stepped {
+                    stats.unpaired += sequence.saturating_sub(last + 1);
+                }
+                last_stepped = Some(sequence);
+                stats.frames += 1;
+                stats.setpoints += 1;
+            }
+        }
+        stats.requests += operator
+            .answer_pending(|request| controller.handle_request(request, monotonic_now_ns()))?
+            as u64;
+        // Timer-driven work (stale detection) also when data keeps waking the wait.
+        if let Some(output) = controller.tick(monotonic_now_ns()) {
+            let output = *output;
+            publish(&output, &mut controller)?;
+            stats.setpoints += 1;
+        }
+    }
+    controller.stop();
+    Ok(stats)
+}
