@@ -16,10 +16,30 @@ pub fn singularity_factor(condition_number: f64, slowdown: f64, halt: f64) -> f6
     }
 }
 
+/// The largest increment x that still stops within `distance` when each following increment
+/// is at most `delta` (= a·T²) smaller: x + (x − δ) + … + (x − (n−1)δ) ≤ distance with all n
+/// terms positive, the exact discrete braking curve (≈ √(2·a·d)·T).
+pub fn braking_increment(distance: f64, delta: f64) -> f64 {
+    if distance <= 0.0 {
+        return 0.0;
+    }
+    // Smallest n with δ·n(n+1)/2 ≥ d, then x = (d + δ·n(n−1)/2)/n ∈ ((n−1)δ, nδ].
+    let mut n = ((-1.0 + (1.0 + 8.0 * distance / delta).sqrt()) / 2.0)
+        .ceil()
+        .max(1.0);
+    while n > 1.0 && delta * (n - 1.0) * n / 2.0 >= distance {
+        n -= 1.0;
+    }
+    while delta * n * (n + 1.0) / 2.0 < distance {
+        n += 1.0;
+    }
+    ((distance + delta * n * (n - 1.0) / 2.0) / n).min(distance)
+}
+
 /// The largest factor f ≤ 1 so that no joint of `f·dq`, starting at `q`, ends inside the
 /// margin of its range `[lower + margin, upper − margin]`, and so that every joint moving
-/// towards its margin can still brake to rest before it within `max_acceleration`
-/// (speed ≤ √(2·a·d)). A joint already inside the margin may only move out of it.
+/// towards its margin can still brake to rest before it within `max_acceleration` (the
+/// discrete form of speed ≤ √(2·a·d)). A joint already inside the margin may only move out.
 pub fn margin_factor(
     q: &JointVector,
     dq: &JointVector,
@@ -43,8 +63,7 @@ pub fn margin_factor(
         if distance <= 0.0 {
             return 0.0;
         }
-        let braking_speed = (2.0 * max_acceleration[i] * distance).sqrt();
-        let allowed = distance.min(braking_speed * period_s);
+        let allowed = braking_increment(distance, max_acceleration[i] * period_s * period_s);
         if step.abs() > allowed {
             factor = factor.min(allowed / step.abs());
         }
@@ -173,6 +192,22 @@ mod tests {
     }
 
     #[test]
+    fn braking_increments_stop_exactly_within_the_distance() {
+        for distance in [1e-5, 0.003, 0.0371, 0.5] {
+            let delta = 6e-4;
+            let (mut left, mut previous) = (distance, braking_increment(distance, delta));
+            left -= previous;
+            while left > 1e-15 {
+                let x = braking_increment(left, delta);
+                assert!(x >= previous - delta - 1e-15 && x <= previous + 1e-15);
+                left -= x;
+                previous = x;
+            }
+            assert!(left > -1e-15 && previous <= delta + 1e-15, "{distance}");
+        }
+    }
+
+    #[test]
     fn margin_factor_stops_before_the_margin() {
         let limits = JointLimits::new(&[JointLimit {
             lower: -1.0,
@@ -181,9 +216,13 @@ mod tests {
         }])
         .unwrap();
         let a = v(&[100.0]);
-        // 0.05 rad to go before the margin at 0.9: a 0.1 step is halved.
+        // 0.05 rad to go before the margin at 0.9, δ = a·T² = 0.01: x + (x − δ) + … = 0.05
+        // with n = 3 terms: x = (0.05 + 0.03)/3.
         let f = margin_factor(&v(&[0.85]), &v(&[0.1]), &limits, 0.1, &a, 0.01);
-        assert!((f - 0.5).abs() < 1e-12, "{f}");
+        assert!((f * 0.1 - 0.08 / 3.0).abs() < 1e-12, "{f}");
+        // Close to the margin the distance itself is the bound.
+        let f = margin_factor(&v(&[0.8999]), &v(&[0.1]), &limits, 0.1, &a, 0.01);
+        assert!((f * 0.1 - 1e-4).abs() < 1e-12, "{f}");
         // Moving away from the margin is free; into it from inside is refused.
         assert_eq!(
             margin_factor(&v(&[0.95]), &v(&[-0.1]), &limits, 0.1, &a, 0.01),
