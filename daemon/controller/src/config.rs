@@ -374,7 +374,9 @@ impl ControllerConfig {
             positive("safety.max_acceleration", *a)?;
         }
         positive("safety.singularity_slowdown", s.singularity_slowdown)?;
-        if !(s.singularity_halt > s.singularity_slowdown) {
+        if s.singularity_halt.partial_cmp(&s.singularity_slowdown)
+            != Some(std::cmp::Ordering::Greater)
+        {
             return Err(invalid(
                 "safety.singularity_halt",
                 "must be > safety.singularity_slowdown".into(),
@@ -445,5 +447,85 @@ impl ControllerConfig {
             retarget: raw.retarget,
             realtime: raw.realtime,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped_path() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/controller.toml")
+    }
+
+    fn error_of(replace: &str, with: &str) -> String {
+        let path = shipped_path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains(replace), "{replace}");
+        ControllerConfig::parse(&text.replacen(replace, with, 1), &path)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn the_shipped_config_is_valid() {
+        let config = ControllerConfig::load(shipped_path()).unwrap();
+        assert_eq!(config.namespace, vservo_messages::DEFAULT_NAMESPACE);
+        assert_eq!(config.arm.dof(), 6);
+        assert_eq!(config.model_len, 5);
+        assert_eq!(config.camera.intrinsics.resolution, [640, 480]);
+        assert_eq!(config.law, LawKind::Pbvs);
+        assert_eq!(config.stale_timeout(), Duration::from_millis(50));
+        assert_eq!(config.max_acceleration[5], 8.0);
+    }
+
+    #[test]
+    fn errors_name_the_file_and_the_key() {
+        for (replace, with, key) in [
+            ("period_s = 0.01", "period_s = 0.0", "loop.period_s"),
+            (
+                "stale_periods = 5",
+                "stale_periods = 1",
+                "loop.stale_periods",
+            ),
+            (
+                "singularity_halt = 120.0",
+                "singularity_halt = 10.0",
+                "safety.singularity_halt",
+            ),
+            (
+                "velocity_scale = 0.5",
+                "velocity_scale = 1.5",
+                "safety.velocity_scale",
+            ),
+            (
+                "min_features = 4",
+                "min_features = 9",
+                "safety.min_features",
+            ),
+            ("priority = 0", "priority = 120", "realtime.priority"),
+            (
+                "view_margin_px = 10.0",
+                "view_margin_px = -1.0",
+                "retarget.view_margin_px",
+            ),
+            (
+                "focal_length = 0.4",
+                "focal_length = -0.4",
+                "camera.focal_length",
+            ),
+        ] {
+            let error = error_of(replace, with);
+            assert!(
+                error.contains("controller.toml") && error.contains(key),
+                "{key}: {error}"
+            );
+        }
+        let error = error_of("min_features = 4", "min_feature = 4");
+        assert!(error.contains("min_feature"), "{error}");
+        let error = error_of("crs-a465.toml", "nonexistent.toml");
+        assert!(error.contains("nonexistent.toml"), "{error}");
+        let error = error_of("robots/crs-a465.toml", "robots/free.toml");
+        assert!(error.contains("robot.file"), "{error}");
     }
 }

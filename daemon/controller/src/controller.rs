@@ -400,12 +400,12 @@ impl Controller {
         let c = &pose.covariance;
         let position_sigma = c[0][0].max(c[1][1]).max(c[2][2]).sqrt();
         let rotation_sigma = c[3][3].max(c[4][4]).max(c[5][5]).sqrt();
-        if !(position_sigma <= self.config.safety.max_position_sigma_cm) {
+        if position_sigma.is_nan() || position_sigma > self.config.safety.max_position_sigma_cm {
             return Some(text(format_args!(
                 "pose covariance too large: sigma {position_sigma:.3} cm"
             )));
         }
-        if !(rotation_sigma <= self.config.safety.max_rotation_sigma_rad) {
+        if rotation_sigma.is_nan() || rotation_sigma > self.config.safety.max_rotation_sigma_rad {
             return Some(text(format_args!(
                 "pose covariance too large: sigma {rotation_sigma:.4} rad"
             )));
@@ -840,8 +840,9 @@ impl Controller {
                 let mut image = [Point2::origin(); MAX_FEATURES];
                 for j in 0..n {
                     let uv = Point2::new(pixels[j][0], pixels[j][1]);
-                    if !(uv.x.is_finite() && uv.y.is_finite())
-                        || !self.config.camera.in_image(&uv, margin)
+                    if !(uv.x.is_finite()
+                        && uv.y.is_finite()
+                        && self.config.camera.in_image(&uv, margin))
                     {
                         return Err(text(format_args!(
                             "out of view: goal feature {j} at ({:.1}, {:.1}) px is not {margin} px inside the image",
@@ -952,9 +953,8 @@ impl Controller {
         let goal = *self.task.goal();
         let pose = pose_vector_from_isometry(&goal.pose);
         let mut goal_features = [[0.0; 2]; vservo_messages::MAX_FEATURES];
-        for j in 0..self.config.model_len {
-            goal_features[j] = self.goal_pixels[j];
-        }
+        let n = self.config.model_len;
+        goal_features[..n].copy_from_slice(&self.goal_pixels[..n]);
         let mut latency = [vservo_messages::LatencyStatistics::default(); 4];
         for (out, window) in latency.iter_mut().zip(&self.latency) {
             *out = window.statistics(&mut self.scratch);

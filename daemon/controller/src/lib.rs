@@ -6,7 +6,7 @@
 //!   [`Controller::stop`]; operator requests through [`Controller::handle_request`].
 //! - [`safety`]: the limits each increment passes (margins, velocity, acceleration,
 //!   singularity), each scaling the whole increment so its direction is kept.
-//! - [`config`]: `config/controller.toml`.
+//! - [`config`][]: `config/controller.toml`.
 //! - [`process`]: the `vservo-controller` process (iceoryx2, one WaitSet).
 
 pub mod config;

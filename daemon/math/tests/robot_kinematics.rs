@@ -445,3 +445,27 @@ fn start_poses_are_well_conditioned() {
         assert!(c.condition_number.is_finite());
     }
 }
+
+/// The camera/end-effector screw conversions (moved here from vservo-sim) move the camera
+/// rigidly with the end-effector, and the two directions invert each other.
+#[test]
+fn camera_and_end_effector_screws_describe_the_same_rigid_motion() {
+    use vservo_math::pose::{exp_twist, isometry_from_pose_vector};
+    use vservo_math::robot::{
+        base_screw_to_end_effector, camera_screw_to_end_effector, end_effector_screw_to_camera,
+    };
+    let hand_eye =
+        isometry_from_pose_vector(&nalgebra::Vector6::new(2.0, -1.0, 5.0, 0.3, -0.2, 0.1));
+    let screw_c = Screw::new(1.0, 2.0, -0.5, 0.2, -0.4, 0.3);
+    let screw_e = camera_screw_to_end_effector(&hand_eye, &screw_c);
+    let dt = 0.01;
+    let via_e = exp_twist(&screw_e, dt) * hand_eye;
+    let direct = hand_eye * exp_twist(&screw_c, dt);
+    assert!((via_e.translation.vector - direct.translation.vector).norm() < 1e-9);
+    assert!(via_e.rotation.angle_to(&direct.rotation) < 1e-9);
+    let back = end_effector_screw_to_camera(&hand_eye, &screw_e);
+    assert!((back - screw_c).norm() < 1e-12);
+    let r_be = UnitQuaternion::from_euler_angles(0.4, -0.7, 1.1);
+    let round = base_screw_to_end_effector(&r_be, &end_effector_screw_to_base(&r_be, &screw_e));
+    assert!((round - screw_e).norm() < 1e-12);
+}

@@ -371,7 +371,8 @@ pub struct OperatorRequest {
     pub goal_feature_count: u32,
     /// Desired W (cm, rad) when `goal_kind` is Pose.
     pub goal_pose: [f64; 6],
-    /// Desired normalised features when `goal_kind` is Features.
+    /// Desired pixel coordinates (u, v) of every model feature, in model order, when
+    /// `goal_kind` is Features (the controller undistorts them with its camera model).
     pub goal_features: [[f64; 2]; MAX_FEATURES],
 }
 
@@ -446,6 +447,7 @@ pub struct ControllerStatus {
     pub goal_kind: u32,
     pub goal_feature_count: u32,
     pub goal_pose: [f64; 6],
+    /// The goal's pixels (u, v) per model feature (`goal_feature_count` of them).
     pub goal_features: [[f64; 2]; MAX_FEATURES],
     /// Current pose error (cm, rad) and feature error norm.
     pub pose_error: [f64; 6],
