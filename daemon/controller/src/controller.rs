@@ -414,7 +414,7 @@ impl Controller {
     }
 
     /// Reads one frame's features and pose into the controller's fixed storage.
-    fn take_frame(&mut self, features: &TrackedFeatures, pose: &PoseEstimate, now_ns: u64) {
+    fn take_frame(&mut self, features: &TrackedFeatures, pose: &PoseEstimate) {
         let capture = features.stamp.capture_time_ns;
         if let Some(last) = self.last_capture_ns
             && capture > last
@@ -428,7 +428,6 @@ impl Controller {
         }
         self.last_capture_ns = Some(capture);
         self.last_stamp = features.stamp;
-        let _ = now_ns;
         for (window, end) in self.latency[..2]
             .iter_mut()
             .zip([features.frame_publish_time_ns, features.publish_time_ns])
@@ -483,7 +482,7 @@ impl Controller {
         pose: &PoseEstimate,
         now_ns: u64,
     ) -> &Output {
-        self.take_frame(features, pose, now_ns);
+        self.take_frame(features, pose);
         let mut dq = JointVector::zeros();
         if self.state == ControllerState::Servoing {
             if let Some(reason) = self
@@ -551,6 +550,22 @@ impl Controller {
             return Some(&self.output);
         }
         None
+    }
+
+    /// How long the process may sleep without data: one period during a stop ramp; while
+    /// servoing, until the newest frame turns stale (so the stop starts on time); otherwise
+    /// the stale time-out.
+    pub fn wait_timeout(&self, now_ns: u64) -> core::time::Duration {
+        let ns = match self.state {
+            ControllerState::Stopping | ControllerState::Fault => self.period_ns(),
+            ControllerState::Servoing => self.last_capture_ns.map_or(self.period_ns(), |c| {
+                (c + self.stale_ns() + 1)
+                    .saturating_sub(now_ns)
+                    .clamp(1, self.stale_ns())
+            }),
+            ControllerState::Idle | ControllerState::Holding => self.stale_ns(),
+        };
+        core::time::Duration::from_nanos(ns)
     }
 
     /// The safety chain for one law screw; an error is a reason to stop.

@@ -4,11 +4,9 @@
 //! step per frame whose features and pose both arrived, and publish the set point, then the
 //! commanded camera screw.
 
-use std::time::Duration;
-
 use vservo_messages::{
-    ControllerState, MessageError, PoseEstimate, Services, Shutdown, TrackedFeatures, Wake,
-    monotonic_now_ns, open_node, wait, waitset,
+    MessageError, PoseEstimate, Services, Shutdown, TrackedFeatures, Wake, monotonic_now_ns,
+    open_node, wait, waitset,
 };
 use vservo_runtime::apply_realtime;
 
@@ -99,8 +97,6 @@ pub fn run(config: &ControllerConfig, shutdown: &Shutdown) -> Result<ProcessStat
         "controller ready"
     );
 
-    let period = Duration::from_secs_f64(config.period_s);
-    let stale = config.stale_timeout();
     let publish = |output: &Output, controller: &mut Controller| -> Result<(), MessageError> {
         let mut setpoint = output.setpoint;
         let mut screw = output.camera_velocity;
@@ -117,12 +113,9 @@ pub fn run(config: &ControllerConfig, shutdown: &Shutdown) -> Result<ProcessStat
     let mut newest_pose: Option<PoseEstimate> = None;
     let mut last_stepped: Option<u64> = None;
     loop {
-        // Stopping ramps continue on the timer when no frame comes; otherwise the stale
-        // deadline is the only reason to wake without data.
-        let timeout = match controller.state() {
-            ControllerState::Stopping | ControllerState::Fault => period,
-            _ => stale,
-        };
+        // The stale deadline (or the stop ramp's period) is the only reason to wake
+        // without data.
+        let timeout = controller.wait_timeout(monotonic_now_ns());
         match wait(&waitset, &listeners, shutdown, timeout)? {
             Wake::Shutdown => break,
             Wake::DeadlinePassed => {

@@ -146,6 +146,38 @@ fn the_process_serves_status_and_publishes_set_points_per_frame() {
     );
     assert!(status.loop_rate_hz > 20.0);
 
+    // The tracker goes quiet: the stale deadline wakes the controller, which ramps down on
+    // its timer and holds.
+    std::thread::sleep(Duration::from_millis(400));
+    let status = call(request(OperatorCommand::Status)).status;
+    assert_eq!(status.state, ControllerState::Holding as u32);
+    assert!(
+        status.last_reason.as_str().starts_with("stale inputs"),
+        "{}",
+        status.last_reason.as_str()
+    );
+    let mut ramp = Vec::new();
+    while let Some(sample) = setpoints.subscriber.receive().unwrap() {
+        ramp.push(*sample.payload());
+    }
+    assert!(
+        ramp.len() > 1,
+        "the stop ramp runs on the timer: {}",
+        ramp.len()
+    );
+    assert!(ramp.iter().all(|s| s.stamp.sequence == cell.sequence - 1));
+    assert!(ramp.last().unwrap().increments.iter().all(|v| *v == 0.0));
+
+    // Frames again: holding stays holding until the operator starts.
+    for _ in 0..5 {
+        let (setpoint, _) = exchange(&mut cell);
+        assert!(setpoint.increments.iter().all(|v| *v == 0.0));
+    }
+    let response = call(request(OperatorCommand::Start));
+    assert_eq!(response.accepted, 1, "{}", response.reason.as_str());
+    for _ in 0..10 {
+        exchange(&mut cell);
+    }
     let response = call(request(OperatorCommand::Stop));
     assert_eq!(response.accepted, 1);
     for _ in 0..40 {

@@ -292,6 +292,13 @@ fn stale_inputs_bring_a_controlled_stop() {
     let mut cell = Cell::at_start(&config);
     let mut controller = started(&config, &mut cell);
     let mut previous = moving(&mut controller, &mut cell, 15);
+    // While servoing, the wait ends when the newest frame turns stale.
+    let frame_time = cell.now_ns - cell.period_ns();
+    let deadline = frame_time + config.stale_timeout().as_nanos() as u64;
+    assert_eq!(
+        controller.wait_timeout(cell.now_ns).as_nanos() as u64,
+        deadline + 1 - cell.now_ns
+    );
     let mut ticks = 0;
     loop {
         cell.advance();
@@ -308,6 +315,11 @@ fn stale_inputs_bring_a_controlled_stop() {
         }
     }
     assert!(controller.last_reason().starts_with("stale inputs"));
+    assert_eq!(
+        controller.wait_timeout(cell.now_ns),
+        config.stale_timeout(),
+        "holding sleeps until the stale deadline"
+    );
     assert!(ticks as u32 > config.stale_periods);
     assert!(previous.iter().all(|v| *v == 0.0));
 
