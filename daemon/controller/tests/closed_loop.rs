@@ -102,3 +102,61 @@ fn a_retarget_while_servoing_switches_goal_within_the_acceleration_limit() {
     assert_eq!(response.status.latency[0].p50_ns, 100_000);
     assert_eq!(response.status.latency[1].p50_ns, 400_000);
 }
+
+#[test]
+fn a_camera_off_the_flange_still_converges() {
+    // Camera 6 cm along the flange's z, shifted and tilted: the hand-eye transform turns
+    // the law's camera screw into the flange's.
+    let mut config = shipped_config();
+    config.hand_eye = vservo_math::pose::isometry_from_pose_vector(&nalgebra::Vector6::new(
+        1.5, -1.0, 6.0, 0.2, -0.1, 0.15,
+    ));
+    let mut controller = Controller::new(config.clone());
+    controller.start();
+    let mut cell = Cell::at_start(&config);
+    cell.cycle(&mut controller);
+    controller
+        .command(Command::Start(None), cell.now_ns)
+        .unwrap();
+    for _ in 0..STEPS {
+        cell.cycle(&mut controller);
+    }
+    let (t, r) = cell.error(&SEED_GOAL);
+    assert!(t < 0.01 && r < 1e-3, "{t} cm {r} rad");
+}
+
+#[test]
+fn the_published_camera_screw_is_the_motion_the_increments_make() {
+    // A lag-free arm follows each set point within the period: the camera's displacement
+    // over one frame must match the published screw × T (to first order).
+    let mut config = shipped_config();
+    config.arm = config.arm.with_lag(vservo_math::robot::JointLag::NONE);
+    config.hand_eye = vservo_math::pose::isometry_from_pose_vector(&nalgebra::Vector6::new(
+        1.5, -1.0, 6.0, 0.2, -0.1, 0.15,
+    ));
+    let mut controller = Controller::new(config.clone());
+    controller.start();
+    let mut cell = Cell::at_start(&config);
+    cell.cycle(&mut controller);
+    controller
+        .command(Command::Start(None), cell.now_ns)
+        .unwrap();
+    for k in 0..80 {
+        let camera_before = config.arm.forward_kinematics(&cell.q) * config.hand_eye;
+        controller.observe_joints(&cell.joint_state());
+        let (f, p) = cell.frame();
+        let output = *controller.step(&f, &p, cell.now_ns);
+        cell.apply(&output.setpoint);
+        let camera_after = config.arm.forward_kinematics(&cell.q) * config.hand_eye;
+        let moved = camera_before.inverse() * camera_after;
+        let screw = nalgebra::Vector6::from(output.camera_velocity.screw) * config.period_s;
+        let predicted = vservo_math::pose::exp_twist(&screw, 1.0);
+        let dt = (moved.translation.vector - predicted.translation.vector).norm();
+        let dr = moved.rotation.angle_to(&predicted.rotation);
+        let size = screw.norm();
+        assert!(
+            dt <= 0.02 * size + 1e-9 && dr <= 0.02 * size + 1e-9,
+            "frame {k}: {dt} cm, {dr} rad off for a displacement of {size}"
+        );
+    }
+}
