@@ -85,7 +85,7 @@ pub enum FeaturesError {
 /// What is wrong with one line of a features file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LineProblem {
-    #[error("expected two numbers `x y`, got {0} values")]
+    #[error("expected two numbers `u v`, got {0} values")]
     Values(usize),
     #[error("{0:?} is not a number")]
     NotANumber(String),
@@ -95,15 +95,15 @@ pub enum LineProblem {
     TooMany,
 }
 
-/// A goal as normalised image features, in the object model's order.
+/// A goal as desired feature pixels (u, v), in the object model's order.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FeatureGoal {
     pub features: [[f64; 2]; MAX_FEATURES],
     pub count: usize,
 }
 
-/// Reads a features file: one feature per line as `x y` (normalised image coordinates
-/// x = X/Z, y = Y/Z, separated by spaces, tabs or one comma), in the object model's point
+/// Reads a features file: one feature per line as `u v` (pixel coordinates in the camera
+/// image, separated by spaces, tabs or one comma), in the object model's point
 /// order; `#` starts a comment, blank lines are skipped.
 pub fn read_features(path: &Path) -> Result<FeatureGoal, FeaturesError> {
     let text = std::fs::read_to_string(path).map_err(|source| FeaturesError::Read {
@@ -202,7 +202,7 @@ mod tests {
         let error = parse_features("0.1 0.1\n0.2\n", path).unwrap_err();
         assert_eq!(
             error.to_string(),
-            "features file \"goal.txt\" line 2: expected two numbers `x y`, got 1 values"
+            "features file \"goal.txt\" line 2: expected two numbers `u v`, got 1 values"
         );
         let error = parse_features("0.1 0.1\n0.1 0.1\n0.1 nan\n", path).unwrap_err();
         assert!(error.to_string().contains("line 3"), "{error}");

@@ -94,7 +94,7 @@ struct RetargetArgs {
     /// Desired object pose in the camera, W = X,Y,Z,φ,α,ψ (cm, rad).
     #[arg(long, value_name = "X,Y,Z,φ,α,ψ", allow_hyphen_values = true)]
     pose: Option<String>,
-    /// Desired features: a file with one normalised `x y` pair per line (docs/operation.md).
+    /// Desired features: a file with one pixel pair `u v` per line (docs/operation.md).
     #[arg(long, value_name = "FILE")]
     features: Option<PathBuf>,
     /// The tracker's current features become the goal.

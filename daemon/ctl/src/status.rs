@@ -51,7 +51,7 @@ pub struct GoalReport {
 pub struct ErrorReport {
     /// Pose error (cm, rad).
     pub pose: [f64; 6],
-    /// Norm of the feature error (normalised coordinates).
+    /// Norm of the feature error (pixels).
     pub feature_norm: f64,
 }
 
@@ -285,7 +285,7 @@ impl StatusReport {
                     self.errors.pose[5]
                 ),
             ),
-            ("feature error", format!("{:.5}", self.errors.feature_norm)),
+            ("feature error", format!("{:.3} px", self.errors.feature_norm)),
             ("loop rate", format!("{:.1} Hz", self.loop_rate_hz)),
             (
                 "last reason",

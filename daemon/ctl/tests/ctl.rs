@@ -349,7 +349,7 @@ fn bad_input_is_one_line_and_sends_nothing() {
         ),
         (
             vec!["retarget", "--features", short.to_str().unwrap()],
-            "short.txt\" line 3: expected two numbers `x y`, got 1 values",
+            "short.txt\" line 3: expected two numbers `u v`, got 1 values",
         ),
         (
             vec!["retarget", "--features", missing.to_str().unwrap()],

@@ -339,7 +339,7 @@ pub enum GoalKind {
     None = 0,
     /// `goal_pose` is the desired W.
     Pose = 1,
-    /// `goal_features[..goal_feature_count]` are the desired normalised features.
+    /// `goal_features[..goal_feature_count]` are the desired pixel coordinates (u, v).
     Features = 2,
     /// The tracker's current features become the goal.
     Teach = 3,
