@@ -8,12 +8,16 @@
 //!   WaitSet wakes on, so a sleeping process reacts to a signal at once.
 //! - [`waitset`] and [`wait`]: sleep until a listener is notified, a signal arrives or a
 //!   deadline passes — no polling — and drain the listeners so the next wait sleeps again.
+//!   The iceoryx2 WaitSet allocates on every wake-up (see [`sleeper`]), so per-frame loops
+//!   use [`Sleeper`] instead: the same sleep in `ppoll(2)` on the same descriptors, without
+//!   heap use.
 //!
 //! Payloads are in [`payloads`], names and QoS in [`services`]; docs/messages.md explains them.
 
 pub mod payloads;
 pub mod services;
 mod shutdown;
+pub mod sleeper;
 
 pub use iceoryx2;
 pub use payloads::*;
@@ -22,6 +26,7 @@ pub use services::{
     OperatorService, Outlet, STATE_QOS, Services, Stream, StreamQos, TrackerService, events, names,
 };
 pub use shutdown::Shutdown;
+pub use sleeper::{MAX_LISTENERS, Sleeper, SleeperError};
 
 use std::time::{Duration, Instant};
 
@@ -180,6 +185,10 @@ pub enum Wake {
 /// (`waitset.attach_notification(..)`, keep the guards). All pending notifications of all
 /// listeners are drained before returning, so the next call sleeps again. Spurious wake-ups
 /// (e.g. EINTR from an unrelated signal) resume the sleep until the same deadline.
+///
+/// Allocates twice per wake-up with a ready attachment, inside iceoryx2 (16 bytes + 24 bytes
+/// per ready descriptor; [`sleeper`] has the source locations): loops that must not touch
+/// the heap per frame use [`Sleeper::wait`].
 pub fn wait(
     waitset: &WaitSet<ipc::Service>,
     listeners: &[&Listener<ipc::Service>],

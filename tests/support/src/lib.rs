@@ -9,11 +9,13 @@ pub struct CountingAllocator;
 
 thread_local! {
     static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    static BYTES: Cell<usize> = const { Cell::new(0) };
 }
 
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        let _ = BYTES.try_with(|c| c.set(c.get() + layout.size()));
         unsafe { System.alloc(layout) }
     }
 
@@ -23,6 +25,7 @@ unsafe impl GlobalAlloc for CountingAllocator {
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        let _ = BYTES.try_with(|c| c.set(c.get() + new_size));
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -37,4 +40,16 @@ pub fn counting<T>(f: impl FnOnce() -> T) -> (T, usize) {
     let before = allocations();
     let out = f();
     (out, allocations() - before)
+}
+
+/// Bytes requested from the heap by this thread so far (a reallocation counts its new size).
+pub fn bytes_allocated() -> usize {
+    BYTES.with(Cell::get)
+}
+
+/// Runs `f` and returns its result with the allocations and bytes it requested.
+pub fn counting_bytes<T>(f: impl FnOnce() -> T) -> (T, usize, usize) {
+    let (count, bytes) = (allocations(), bytes_allocated());
+    let out = f();
+    (out, allocations() - count, bytes_allocated() - bytes)
 }
