@@ -1,6 +1,8 @@
 //! The feature-tracker process as a library (the `vservo-tracker` binary is a thin wrapper, the
-//! tests run the same code): subscribe to the camera's frames, sleep in a WaitSet until a
-//! frame event or the stall deadline, track every frame read in place from shared memory, and
+//! tests run the same code): subscribe to the camera's frames and the controller's commanded
+//! camera screw, serve `TRACKER` requests (teach, re-acquire), sleep (allocation-free
+//! [`Sleeper`]) until a frame, a screw, a request, a signal or the stall deadline, track every
+//! frame read in place from shared memory with the newest screw as the EKF's input, and
 //! publish `TrackedFeatures` and `PoseEstimate` stamped with the frame's sequence and capture
 //! time.
 
@@ -14,8 +16,9 @@ use vservo_math::circle::Circle;
 use vservo_math::ibvs::Screw;
 use vservo_math::pose::pose_vector_from_isometry;
 use vservo_messages::{
-    Feature, MessageError, PixelWindow, PoseEstimate, Services, Shutdown, Stamp, TrackedFeatures,
-    TrackingState, Wake, monotonic_now_ns, open_node, wait, waitset,
+    CameraVelocity, CommandServer, Feature, FrameHeader, Inlet, MessageError, Outlet, PixelWindow,
+    PoseEstimate, Services, Shutdown, Sleeper, Stamp, Text, TrackedFeatures, TrackerCommand,
+    TrackerRequest, TrackerResponse, TrackingState, Wake, monotonic_now_ns, open_node,
 };
 use vservo_runtime::{RealtimeConfig, apply_realtime};
 
@@ -303,78 +306,233 @@ pub fn pose_message(output: &TrackOutput, tracker: &Tracker, camera_screw: &Scre
     }
 }
 
-/// The whole process: real-time options, node, services, then track every frame until
-/// SIGTERM/SIGINT.
-pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<ProcessStats, ProcessError> {
-    apply_realtime(&config.realtime);
-    let mut tracker = Tracker::new(config.camera, &config.holes, config.tracker)?;
-    let (node, cleaned) = open_node(&config.node_name)?;
-    if cleaned > 0 {
-        tracing::info!(cleaned, "removed the resources of dead iceoryx2 nodes");
-    }
-    let services = Services::new(&node, &config.namespace);
-    let frames = services.frames()?;
-    let features = services.features()?.outlet()?;
-    let poses = services.pose()?.outlet()?;
-    let inlet = frames.inlet()?;
-    let waitset = waitset()?;
-    let _frame_guard = waitset
-        .attach_notification(&inlet.listener)
-        .map_err(|source| MessageError::Wait(Box::new(source)))?;
-    let _signal_guard = waitset
-        .attach_notification(shutdown)
-        .map_err(|source| MessageError::Wait(Box::new(source)))?;
-    tracing::info!(
-        frames = frames.name(),
-        features = features.service(),
-        pose = poses.service(),
-        holes = config.holes.len(),
-        "tracker ready"
-    );
+/// What one [`TrackerProcess::step`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// SIGTERM/SIGINT: stop.
+    Shutdown,
+    /// The stall deadline passed without any notification.
+    DeadlinePassed,
+    /// Woken by data or a request: this many frames tracked and published (may be 0: a
+    /// screw or a request alone).
+    Handled { frames: u64 },
+}
 
-    // The controller's camera screw is not wired in yet: the EKF predicts with zero input
-    // and the unknown motion is absorbed by its rate states.
-    let camera_screw = Screw::zeros();
-    let mut stats = ProcessStats::default();
-    let mut last_sequence: Option<u64> = None;
-    let mut stalled = false;
-    loop {
-        match wait(&waitset, &[&inlet.listener], shutdown, config.stall_timeout)? {
-            Wake::Shutdown => break,
+/// The newest commanded camera screw and when it arrived.
+#[derive(Debug, Default, Clone, Copy)]
+struct CommandedScrew {
+    screw: Screw,
+    /// CLOCK_MONOTONIC, ns; `None` before the first.
+    received_ns: Option<u64>,
+}
+
+impl CommandedScrew {
+    /// The EKF input for a frame tracked now: the newest screw if it arrived within
+    /// `max_age_ns`, else zero (the controller is not servoing, or it stopped).
+    fn input(&self, now_ns: u64, max_age_ns: u64) -> Screw {
+        match self.received_ns {
+            Some(at) if now_ns.saturating_sub(at) <= max_age_ns => self.screw,
+            _ => Screw::zeros(),
+        }
+    }
+}
+
+/// The tracker process's state and ports: the loop of [`run`], one wake-up per
+/// [`step`](Self::step), so tests can drive (and count the allocations of) single wake-ups.
+pub struct TrackerProcess {
+    tracker: Tracker,
+    _node:
+        vservo_messages::iceoryx2::prelude::Node<vservo_messages::iceoryx2::prelude::ipc::Service>,
+    frames_name: String,
+    velocity_name: String,
+    frames: Inlet<[u8], FrameHeader>,
+    velocity: Inlet<CameraVelocity, ()>,
+    commands: CommandServer<TrackerRequest, TrackerResponse>,
+    features: Outlet<TrackedFeatures, ()>,
+    poses: Outlet<PoseEstimate, ()>,
+    stall_timeout: Duration,
+    /// Two tracker periods: an older screw is not used.
+    screw_max_age_ns: u64,
+    screw: CommandedScrew,
+    stats: ProcessStats,
+    last_sequence: Option<u64>,
+    stalled: bool,
+    /// The messages of the last tracked frame (what `Teach` answers with).
+    last_features: TrackedFeatures,
+    last_pose: PoseEstimate,
+}
+
+impl TrackerProcess {
+    /// Builds the tracker, opens the node and every service (frames, camera velocity and the
+    /// tracker's commands in; features and pose out).
+    pub fn new(config: &ProcessConfig) -> Result<Self, ProcessError> {
+        let tracker = Tracker::new(config.camera, &config.holes, config.tracker)?;
+        let (node, cleaned) = open_node(&config.node_name)?;
+        if cleaned > 0 {
+            tracing::info!(cleaned, "removed the resources of dead iceoryx2 nodes");
+        }
+        let services = Services::new(&node, &config.namespace);
+        let frames = services.frames()?;
+        let velocity = services.camera_velocity()?;
+        let commands = services.tracker_commands()?;
+        let features = services.features()?.outlet()?;
+        let poses = services.pose()?.outlet()?;
+        let process = Self {
+            frames: frames.inlet()?,
+            velocity: velocity.inlet()?,
+            commands: commands.server()?,
+            frames_name: frames.name().to_owned(),
+            velocity_name: velocity.name().to_owned(),
+            features,
+            poses,
+            stall_timeout: config.stall_timeout,
+            screw_max_age_ns: (2.0 * tracker.config().period_s * 1e9) as u64,
+            tracker,
+            _node: node,
+            screw: CommandedScrew::default(),
+            stats: ProcessStats::default(),
+            last_sequence: None,
+            stalled: false,
+            last_features: TrackedFeatures::default(),
+            last_pose: PoseEstimate::default(),
+        };
+        tracing::info!(
+            frames = frames.name(),
+            camera_velocity = velocity.name(),
+            commands = commands.name(),
+            features = process.features.service(),
+            pose = process.poses.service(),
+            holes = config.holes.len(),
+            "tracker ready"
+        );
+        Ok(process)
+    }
+
+    pub fn stats(&self) -> ProcessStats {
+        self.stats
+    }
+
+    /// Sleeps until a frame, a camera screw, a request, a signal or the stall deadline, then
+    /// handles everything pending: screws first (the newest is this frame's EKF input), then
+    /// requests (a `Reacquire` applies to the frames below), then the frames. After start-up
+    /// the only heap use per frame is iceoryx2's, one 48-byte loan state per published sample
+    /// (docs/tracker.md).
+    pub fn step(&mut self, shutdown: &Shutdown) -> Result<Step, ProcessError> {
+        let mut sleeper = Sleeper::new(shutdown);
+        sleeper.attach(&self.frames.listener)?;
+        sleeper.attach(&self.velocity.listener)?;
+        sleeper.attach(&self.commands.listener)?;
+        match sleeper.wait(self.stall_timeout)? {
+            Wake::Shutdown => return Ok(Step::Shutdown),
             Wake::DeadlinePassed => {
-                if last_sequence.is_some() && !stalled {
-                    tracing::warn!(timeout = ?config.stall_timeout, "frame stall: no frame within the deadline");
-                    stalled = true;
-                    stats.stalls += 1;
+                if self.last_sequence.is_some() && !self.stalled {
+                    tracing::warn!(timeout = ?self.stall_timeout, "frame stall: no frame within the deadline");
+                    self.stalled = true;
+                    self.stats.stalls += 1;
                 }
-                continue;
+                return Ok(Step::DeadlinePassed);
             }
             Wake::Notified(activity) => {
                 if activity.peer_died {
-                    tracing::warn!("a publisher on the frame service died");
+                    tracing::warn!("a publisher of the tracker's inputs died");
                 }
             }
         }
-        while let Some(sample) = inlet
+        self.receive_screws()?;
+        self.answer_requests()?;
+        let frames = self.track_frames()?;
+        Ok(Step::Handled { frames })
+    }
+
+    fn receive_screws(&mut self) -> Result<(), ProcessError> {
+        while let Some(sample) = self
+            .velocity
             .subscriber
             .receive()
-            .map_err(|source| MessageError::receive(frames.name(), source))?
+            .map_err(|source| MessageError::receive(&self.velocity_name, source))?
+        {
+            self.screw = CommandedScrew {
+                screw: Screw::from_column_slice(&sample.screw),
+                received_ns: Some(monotonic_now_ns()),
+            };
+        }
+        Ok(())
+    }
+
+    fn answer_requests(&mut self) -> Result<(), ProcessError> {
+        let tracker = &mut self.tracker;
+        let (features, pose) = (&self.last_features, &self.last_pose);
+        self.commands.answer_pending(|request| {
+            let mut response = TrackerResponse {
+                features: *features,
+                pose: *pose,
+                ..TrackerResponse::default()
+            };
+            match TrackerCommand::from_code(request.command) {
+                Some(TrackerCommand::Teach) => match tracker.teach() {
+                    Some(_) => {
+                        response.accepted = 1;
+                        tracing::info!(
+                            sequence = features.stamp.sequence,
+                            "taught the current features"
+                        );
+                    }
+                    None => {
+                        response.reason =
+                            Text::new(match tracking_state(tracker.output().status) {
+                                TrackingState::Tracking => {
+                                    "not every feature was measured in the last frame"
+                                }
+                                TrackingState::Coasting => {
+                                    "not tracking: coasting on the estimator"
+                                }
+                                TrackingState::Acquiring => {
+                                    "not tracking: searching for the object"
+                                }
+                                TrackingState::Lost => "not tracking: the object was lost",
+                            });
+                    }
+                },
+                Some(TrackerCommand::Reacquire) => {
+                    tracker.request_acquisition();
+                    response.accepted = 1;
+                    tracing::info!(
+                        "re-acquisition requested: the next frame searches the full frame"
+                    );
+                }
+                None => {
+                    response.reason = Text::new("unknown tracker command");
+                }
+            }
+            response
+        })?;
+        Ok(())
+    }
+
+    fn track_frames(&mut self) -> Result<u64, ProcessError> {
+        let mut tracked = 0;
+        while let Some(sample) = self
+            .frames
+            .subscriber
+            .receive()
+            .map_err(|source| MessageError::receive(&self.frames_name, source))?
         {
             let header = *sample.user_header();
             let sequence = header.stamp.sequence;
-            if let Some(last) = last_sequence {
+            if let Some(last) = self.last_sequence {
                 if sequence <= last {
                     tracing::warn!(sequence, last, "frame out of order: skipped");
-                    stats.out_of_order += 1;
+                    self.stats.out_of_order += 1;
                     continue;
                 }
-                stats.missed += sequence - last - 1;
+                self.stats.missed += sequence - last - 1;
             }
-            last_sequence = Some(sequence);
-            if stalled {
+            self.last_sequence = Some(sequence);
+            if self.stalled {
                 tracing::info!(sequence, "frame stall ended");
-                stalled = false;
+                self.stalled = false;
             }
+            let camera_screw = self.screw.input(monotonic_now_ns(), self.screw_max_age_ns);
             // The pixels are read where the camera wrote them: in the shared-memory sample.
             let frame = FrameRef {
                 pixels: sample.payload(),
@@ -384,29 +542,41 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<ProcessStats, 
                 sequence,
                 capture_time_ns: header.stamp.capture_time_ns,
             };
-            let output = match tracker.process(&frame, &camera_screw) {
+            let output = match self.tracker.process(&frame, &camera_screw) {
                 Ok(output) => *output,
                 Err(error) => {
                     tracing::warn!(sequence, %error, "frame refused");
-                    stats.rejected += 1;
+                    self.stats.rejected += 1;
                     continue;
                 }
             };
             drop(sample);
             let mut features_message = features_message(&output);
-            let mut pose_message = pose_message(&output, &tracker, &camera_screw);
+            let mut pose_message = pose_message(&output, &self.tracker, &camera_screw);
             let now = monotonic_now_ns();
             features_message.frame_publish_time_ns = header.publish_time_ns;
             features_message.publish_time_ns = now;
             pose_message.frame_publish_time_ns = header.publish_time_ns;
             pose_message.publish_time_ns = now;
-            features.send_copy(features_message)?;
-            poses.send_copy(pose_message)?;
-            stats.processed += 1;
-            stats.acquisitions = output.acquisitions;
+            self.features.send_copy(features_message)?;
+            self.poses.send_copy(pose_message)?;
+            self.last_features = features_message;
+            self.last_pose = pose_message;
+            self.stats.processed += 1;
+            self.stats.acquisitions = output.acquisitions;
+            tracked += 1;
         }
+        Ok(tracked)
     }
-    Ok(stats)
+}
+
+/// The whole process: real-time options, node, services, then track every frame until
+/// SIGTERM/SIGINT.
+pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<ProcessStats, ProcessError> {
+    apply_realtime(&config.realtime);
+    let mut process = TrackerProcess::new(config)?;
+    while process.step(shutdown)? != Step::Shutdown {}
+    Ok(process.stats())
 }
 
 #[cfg(test)]
@@ -493,6 +663,21 @@ coast_frames = 4
         );
         let error = error_of(&CONFIG.replace("[tracker]", "[realtime]\npriority = 120\n[tracker]"));
         assert!(error.contains("realtime.priority"), "{error}");
+    }
+
+    #[test]
+    fn a_screw_older_than_its_age_limit_is_not_used() {
+        let none = CommandedScrew::default();
+        assert_eq!(none.input(5_000, 20), Screw::zeros());
+        let screw = CommandedScrew {
+            screw: Screw::new(1.0, 2.0, 3.0, 0.1, 0.2, 0.3),
+            received_ns: Some(1_000),
+        };
+        assert_eq!(screw.input(1_000, 20), screw.screw);
+        assert_eq!(screw.input(1_020, 20), screw.screw);
+        assert_eq!(screw.input(1_021, 20), Screw::zeros());
+        // A clock read before the arrival (another thread) counts as fresh.
+        assert_eq!(screw.input(900, 20), screw.screw);
     }
 
     #[test]

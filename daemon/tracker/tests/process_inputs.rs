@@ -1,0 +1,316 @@
+//! The tracker process's inputs besides frames, over iceoryx2 in this process (unique
+//! namespaces): the commanded camera screw drives the EKF prediction, `Teach` and `Reacquire`
+//! requests are answered, and one wake → receive → track → publish costs no heap but
+//! iceoryx2's loan state of the two samples published.
+//!
+//! The process is driven one wake-up at a time ([`TrackerProcess::step`]) from the test's
+//! thread, with frames rendered here and published on the frame service as the camera does.
+
+mod common;
+
+use std::time::Duration;
+
+use nalgebra::{Isometry3, Vector6};
+use vservo_math::pose::{exp_twist, pose_vector_from_isometry};
+use vservo_messages::{
+    CameraVelocity, FrameHeader, Inlet, Outlet, PoseEstimate, Services, Shutdown, SourceKind,
+    Stamp, TrackedFeatures, TrackerCommand, TrackerRequest, TrackerResponse, TrackingState,
+    open_node,
+};
+use vservo_test_support::{CountingAllocator, counting_bytes};
+use vservo_tracker::process::{ProcessConfig, Step, TrackerProcess};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+const PERIOD_NS: u64 = 10_000_000;
+
+fn config(namespace: &str) -> ProcessConfig {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/tracker.toml");
+    let text = std::fs::read_to_string(&path).unwrap().replace(
+        "namespace = \"vservo\"",
+        &format!("namespace = \"{namespace}\""),
+    );
+    ProcessConfig::parse(&text, &path).unwrap()
+}
+
+fn namespace(test: &str) -> String {
+    format!("vservo-tracker-test-{}-{test}", std::process::id())
+}
+
+/// The tracker process with a camera, a controller and a consumer around it.
+struct Bench {
+    process: TrackerProcess,
+    scene: common::Scene,
+    frames: Outlet<[u8], FrameHeader>,
+    velocity: Outlet<CameraVelocity, ()>,
+    features: Inlet<TrackedFeatures, ()>,
+    poses: Inlet<PoseEstimate, ()>,
+    shutdown: Shutdown,
+    sequence: u64,
+    _node:
+        vservo_messages::iceoryx2::prelude::Node<vservo_messages::iceoryx2::prelude::ipc::Service>,
+}
+
+impl Bench {
+    fn new(namespace: &str) -> Self {
+        let process = TrackerProcess::new(&config(namespace)).unwrap();
+        let (node, _) = open_node("tracker-test-bench").unwrap();
+        let services = Services::new(&node, namespace);
+        let frames = services
+            .frames()
+            .unwrap()
+            .slice_outlet(common::WIDTH * common::HEIGHT)
+            .unwrap();
+        let velocity = services.camera_velocity().unwrap().outlet().unwrap();
+        let features = services.features().unwrap().inlet().unwrap();
+        let poses = services.pose().unwrap().inlet().unwrap();
+        Self {
+            process,
+            scene: common::Scene::new(3),
+            frames,
+            velocity,
+            features,
+            poses,
+            shutdown: Shutdown::install().unwrap(),
+            sequence: 0,
+            _node: node,
+        }
+    }
+
+    /// Renders the object at `pose` and publishes it as the camera would.
+    fn publish_frame(&mut self, pose: &Isometry3<f64>) {
+        let (_, frame) = self.scene.render(pose, &[]);
+        self.sequence += 1;
+        let mut sample = self
+            .frames
+            .publisher
+            .loan_slice_uninit(frame.pixels.len())
+            .unwrap();
+        sample.payload_mut().write_copy_of_slice(frame.pixels);
+        *sample.user_header_mut() = FrameHeader {
+            stamp: Stamp {
+                sequence: self.sequence,
+                capture_time_ns: 1_000_000_000 + self.sequence * PERIOD_NS,
+            },
+            width: common::WIDTH as u32,
+            height: common::HEIGHT as u32,
+            stride: common::WIDTH as u32,
+            source_kind: SourceKind::Sim.code(),
+            ..FrameHeader::default()
+        };
+        // SAFETY: every payload byte was written above.
+        unsafe { sample.assume_init() }.send().unwrap();
+        self.frames.notify().unwrap();
+    }
+
+    /// Steps the process until it has tracked one frame; returns that frame's messages.
+    fn track_one(&mut self) -> (TrackedFeatures, PoseEstimate) {
+        for _ in 0..100 {
+            if let Step::Handled { frames: 1 } = self.process.step(&self.shutdown).unwrap() {
+                let features = *self.features.subscriber.receive().unwrap().unwrap();
+                let pose = *self.poses.subscriber.receive().unwrap().unwrap();
+                return (features, pose);
+            }
+        }
+        panic!("the tracker did not track the frame");
+    }
+
+    fn send_screw(&self, screw: &Vector6<f64>) {
+        self.velocity
+            .send_copy(CameraVelocity {
+                stamp: Stamp {
+                    sequence: self.sequence,
+                    capture_time_ns: 0,
+                },
+                publish_time_ns: 0,
+                screw: std::array::from_fn(|i| screw[i]),
+            })
+            .unwrap();
+    }
+}
+
+fn start_pose() -> Isometry3<f64> {
+    common::pose([0.0, 0.0, 30.0, 0.05, 0.1, -0.05])
+}
+
+/// Moves the camera at `screw` for `frames` frames (the object appears to move the other
+/// way), publishing the screw before each frame when `commanded`; returns the norm of the
+/// last object-velocity estimate and the last pose error (cm).
+fn run_camera_motion(
+    test: &str,
+    screw: Vector6<f64>,
+    commanded: bool,
+    frames: usize,
+) -> (f64, f64) {
+    let mut bench = Bench::new(&namespace(test));
+    let mut pose = start_pose();
+    // Lock on while still.
+    for _ in 0..5 {
+        bench.publish_frame(&pose);
+        let (features, _) = bench.track_one();
+        assert_eq!(
+            TrackingState::from_code(features.tracking_state),
+            Some(TrackingState::Tracking)
+        );
+    }
+    let mut last = (0.0, 0.0);
+    for _ in 0..frames {
+        pose = exp_twist(&screw, PERIOD_NS as f64 * 1e-9).inverse() * pose;
+        if commanded {
+            bench.send_screw(&screw);
+        }
+        bench.publish_frame(&pose);
+        let (features, estimate) = bench.track_one();
+        assert_eq!(
+            TrackingState::from_code(features.tracking_state),
+            Some(TrackingState::Tracking),
+            "{test}: lost the object"
+        );
+        let velocity = Vector6::from_row_slice(&estimate.object_velocity);
+        let truth = pose_vector_from_isometry(&pose);
+        let error = (Vector6::from_row_slice(&estimate.pose) - truth)
+            .fixed_rows::<3>(0)
+            .norm();
+        last = (velocity.fixed_rows::<3>(0).norm(), error);
+    }
+    last
+}
+
+#[test]
+fn the_commanded_screw_is_the_prediction_input() {
+    // 20 cm/s sideways and 0.3 rad/s about the optical axis: ~4 px per frame at 30 cm.
+    let screw = Vector6::new(20.0, 0.0, 0.0, 0.0, 0.0, 0.3);
+    let (with_velocity, with_error) = run_camera_motion("screw-on", screw, true, 40);
+    let (without_velocity, without_error) = run_camera_motion("screw-off", screw, false, 40);
+    println!(
+        "object velocity |v_o| with the screw {with_velocity:.2} cm/s, without {without_velocity:.2} cm/s; \
+         pose error with {with_error:.3} cm, without {without_error:.3} cm"
+    );
+    // With the screw the motion is explained: the object is seen as still.
+    assert!(with_velocity < 2.0, "{with_velocity}");
+    // Without it the rates must absorb the camera's motion: the object appears to move.
+    assert!(without_velocity > 5.0, "{without_velocity}");
+}
+
+/// Sends `command` from a client in another thread (its own node) while this thread steps the
+/// tracker; returns the answer.
+fn call(bench: &mut Bench, namespace: &str, command: TrackerCommand) -> TrackerResponse {
+    let namespace = namespace.to_owned();
+    let client = std::thread::spawn(move || {
+        let (node, _) = open_node("tracker-test-client").unwrap();
+        let services = Services::new(&node, &namespace);
+        let client = services.tracker_commands().unwrap().client().unwrap();
+        client
+            .call(
+                TrackerRequest {
+                    command: command as u32,
+                    reserved: 0,
+                },
+                Duration::from_secs(30),
+            )
+            .unwrap()
+    });
+    while !client.is_finished() {
+        bench.process.step(&bench.shutdown).unwrap();
+    }
+    client.join().unwrap()
+}
+
+#[test]
+fn teach_and_reacquire_are_answered() {
+    let namespace = namespace("commands");
+    let mut bench = Bench::new(&namespace);
+
+    // Nothing seen yet: refused, with the reason.
+    let refused = call(&mut bench, &namespace, TrackerCommand::Teach);
+    assert_eq!(refused.accepted, 0);
+    assert!(
+        refused.reason.as_str().contains("not tracking"),
+        "{:?}",
+        refused.reason.as_str()
+    );
+
+    let pose = start_pose();
+    let mut last = None;
+    for _ in 0..5 {
+        bench.publish_frame(&pose);
+        last = Some(bench.track_one());
+    }
+    let (features, estimate) = last.unwrap();
+    let taught = call(&mut bench, &namespace, TrackerCommand::Teach);
+    assert_eq!(taught.accepted, 1, "{:?}", taught.reason.as_str());
+    assert_eq!(taught.features, features);
+    assert_eq!(taught.pose, estimate);
+    assert_eq!(taught.features.count, 5);
+    assert!(taught.features.features[..5].iter().all(|f| f.valid == 1));
+    assert_eq!(bench.process.stats().acquisitions, 1);
+
+    // Re-acquire: the next frame searches the full frame (a second acquisition), and locks.
+    let answer = call(&mut bench, &namespace, TrackerCommand::Reacquire);
+    assert_eq!(answer.accepted, 1);
+    bench.publish_frame(&pose);
+    let (features, _) = bench.track_one();
+    assert_eq!(bench.process.stats().acquisitions, 2);
+    assert_eq!(
+        TrackingState::from_code(features.tracking_state),
+        Some(TrackingState::Tracking)
+    );
+    // Windows are empty in the acquisition frame (no prediction was used).
+    assert!(features.features[..5].iter().all(|f| f.window.width == 0));
+
+    // An unknown command code is refused, not fatal.
+    let namespace_copy = namespace.clone();
+    let client = std::thread::spawn(move || {
+        let (node, _) = open_node("tracker-test-client").unwrap();
+        let services = Services::new(&node, &namespace_copy);
+        let client = services.tracker_commands().unwrap().client().unwrap();
+        client
+            .call(
+                TrackerRequest {
+                    command: 99,
+                    reserved: 0,
+                },
+                Duration::from_secs(30),
+            )
+            .unwrap()
+    });
+    while !client.is_finished() {
+        bench.process.step(&bench.shutdown).unwrap();
+    }
+    let unknown = client.join().unwrap();
+    assert_eq!(unknown.accepted, 0);
+    assert_eq!(unknown.reason.as_str(), "unknown tracker command");
+}
+
+#[test]
+fn a_tracked_frame_costs_only_the_loans_of_its_two_messages() {
+    let mut bench = Bench::new(&namespace("no-heap"));
+    let screw = Vector6::new(5.0, -3.0, 2.0, 0.02, -0.01, 0.05);
+    let mut pose = start_pose();
+    // Start-up: the first sends connect the ports; the first frame acquires.
+    for _ in 0..5 {
+        bench.send_screw(&screw);
+        bench.publish_frame(&pose);
+        bench.track_one();
+    }
+    for k in 0..50 {
+        pose = exp_twist(&screw, PERIOD_NS as f64 * 1e-9).inverse() * pose;
+        bench.send_screw(&screw);
+        bench.publish_frame(&pose);
+        // The whole wake-up: sleep, drain, receive screw and frame, track, publish features
+        // and pose.
+        let (step, count, bytes) = counting_bytes(|| bench.process.step(&bench.shutdown).unwrap());
+        assert_eq!(step, Step::Handled { frames: 1 }, "frame {k}");
+        // Exactly iceoryx2's loan state (48 bytes) of each of the two published samples
+        // (iceoryx2-0.10.0 src/port/details/chunk_mut_shared_state.rs:102); nothing else.
+        assert_eq!((count, bytes), (2, 96), "frame {k}");
+        let features = *bench.features.subscriber.receive().unwrap().unwrap();
+        assert_eq!(features.stamp.sequence, bench.sequence);
+        assert_eq!(
+            TrackingState::from_code(features.tracking_state),
+            Some(TrackingState::Tracking)
+        );
+        drop(bench.poses.subscriber.receive().unwrap().unwrap());
+    }
+}
