@@ -9,6 +9,7 @@ pub mod plots;
 pub mod render;
 pub mod runner;
 pub mod scenario;
+pub mod scene;
 pub mod trace;
 
 use std::path::PathBuf;

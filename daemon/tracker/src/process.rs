@@ -687,4 +687,15 @@ coast_frames = 4
         assert_eq!(config.namespace, vservo_messages::DEFAULT_NAMESPACE);
         assert_eq!(config.holes.len(), 5);
     }
+
+    /// The `sim` camera renders config/sim-scene.toml: it must show the tracker's object
+    /// through the tracker's camera.
+    #[test]
+    fn the_shipped_scene_matches_the_tracker_model() {
+        let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+        let config = ProcessConfig::load(config_dir.join("tracker.toml")).unwrap();
+        let scene = vservo_sim::scene::Scene::load(&config_dir.join("sim-scene.toml")).unwrap();
+        assert_eq!(scene.camera, config.camera);
+        assert_eq!(scene.holes, config.holes);
+    }
 }

@@ -16,6 +16,7 @@ pub use vservo_runtime::ConfigFileError as ConfigError;
 pub enum SourceKindConfig {
     V4l2,
     File,
+    Sim,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
@@ -25,6 +26,7 @@ struct RawFile {
     source: RawSource,
     v4l2: Option<RawV4l2>,
     file: Option<RawFileSource>,
+    sim: Option<RawSimSource>,
     #[serde(default)]
     realtime: RealtimeConfig,
 }
@@ -99,6 +101,19 @@ struct RawFileSource {
     repeat: bool,
 }
 
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSimSource {
+    /// The scene file (vservo_sim::scene): camera model, holes, render settings.
+    scene: PathBuf,
+    #[serde(default = "default_sim_rate")]
+    frames_per_second: u32,
+}
+
+fn default_sim_rate() -> u32 {
+    100
+}
+
 /// Which frame source, with its settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum SourceConfig {
@@ -107,6 +122,11 @@ pub enum SourceConfig {
         camera: CameraConfig,
     },
     File(FileSourceConfig),
+    /// Rendered frames of the simulated cell (checked on load; read again on open).
+    Sim {
+        scene: PathBuf,
+        frames_per_second: u32,
+    },
 }
 
 /// The checked configuration of the camera process.
@@ -236,6 +256,24 @@ impl DriverConfig {
                     },
                 })
             }
+            SourceKindConfig::Sim => {
+                let sim = raw.sim.ok_or_else(|| {
+                    invalid("sim", "source.kind = \"sim\" needs a [sim] table".into())
+                })?;
+                if sim.frames_per_second == 0 {
+                    return Err(invalid(
+                        "sim.frames_per_second",
+                        "must be at least 1".into(),
+                    ));
+                }
+                let scene = base.join(sim.scene);
+                vservo_sim::scene::Scene::load(&scene)
+                    .map_err(|error| invalid("sim.scene", error.to_string()))?;
+                SourceConfig::Sim {
+                    scene,
+                    frames_per_second: sim.frames_per_second,
+                }
+            }
         };
 
         if let Err((key, problem)) = raw.realtime.check() {
@@ -326,6 +364,29 @@ frames_per_second = 100
         let config = DriverConfig::load(&path).unwrap();
         assert_eq!(config.namespace, vservo_messages::DEFAULT_NAMESPACE);
         assert!(matches!(config.source, SourceConfig::V4l2 { .. }));
+    }
+
+    #[test]
+    fn a_sim_source_config_loads_its_scene() {
+        let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+        let text = "[service]\n[source]\nkind = \"sim\"\n[sim]\nscene = \"sim-scene.toml\"\n";
+        let config = DriverConfig::parse(text, &config_dir.join("camera.toml")).unwrap();
+        assert_eq!(
+            config.source,
+            SourceConfig::Sim {
+                scene: config_dir.join("sim-scene.toml"),
+                frames_per_second: 100,
+            }
+        );
+        let error = error_of(&text.replace("sim-scene.toml", "missing-scene.toml"));
+        assert!(
+            error.contains("sim.scene") && error.contains("missing-scene.toml"),
+            "{error}"
+        );
+        let error = error_of(&format!("{text}frames_per_second = 0\n"));
+        assert!(error.contains("sim.frames_per_second"), "{error}");
+        let error = error_of("[service]\n[source]\nkind = \"sim\"\n");
+        assert!(error.contains("`sim`"), "{error}");
     }
 
     #[test]

@@ -15,7 +15,9 @@ use vservo_messages::{
 };
 
 use crate::config::{DriverConfig, SourceConfig};
+use crate::sim_source::{SimSource, SimSourceError};
 use vservo_runtime::apply_realtime;
+use vservo_sim::scene::Scene;
 
 /// Errors that end the camera process.
 #[derive(Debug, thiserror::Error)]
@@ -42,6 +44,10 @@ pub enum DriverError {
         expected_height: u32,
         expected_stride: u32,
     },
+    #[error("cannot read the scene of the sim source")]
+    Scene(#[source] vservo_sim::ScenarioError),
+    #[error("cannot start the sim source")]
+    Sim(#[from] SimSourceError),
     #[error("the source wrote the frame outside the shared-memory sample")]
     WroteElsewhere,
     #[error("{connected} of {wanted} subscribers connected within {waited:?}")]
@@ -82,17 +88,35 @@ pub struct PublishSettings {
     pub stall_timeout: Duration,
 }
 
-/// Opens the configured source. The `sim` source (rendered frames) plugs in the same way:
-/// any [`FrameSource`] can be handed to [`publish_frames`].
+/// Opens the configured source; the `sim` source subscribes to the truth on `services` and
+/// treats a truth older than `stall_timeout` as none. Any [`FrameSource`] can be handed to
+/// [`publish_frames`].
 pub fn open_source(
     config: &SourceConfig,
-) -> Result<(Box<dyn FrameSource>, SourceKind), CameraError> {
+    services: &Services<'_>,
+    stall_timeout: Duration,
+) -> Result<(Box<dyn FrameSource>, SourceKind), DriverError> {
     Ok(match config {
         SourceConfig::V4l2 { device, camera } => (
             Box::new(V4l2Camera::open(device, camera)?),
             SourceKind::V4l2,
         ),
         SourceConfig::File(file) => (Box::new(FileSource::open(file.clone())?), SourceKind::File),
+        SourceConfig::Sim {
+            scene,
+            frames_per_second,
+        } => {
+            let scene = Scene::load(scene).map_err(DriverError::Scene)?;
+            (
+                Box::new(SimSource::open(
+                    services,
+                    &scene,
+                    *frames_per_second,
+                    stall_timeout,
+                )?),
+                SourceKind::Sim,
+            )
+        }
     })
 }
 
@@ -278,7 +302,7 @@ pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, Dr
     }
     let services = Services::new(&node, &config.namespace);
     let frames = services.frames()?;
-    let (mut source, source_kind) = open_source(&config.source)?;
+    let (mut source, source_kind) = open_source(&config.source, &services, config.stall_timeout)?;
     let format = source.format();
     let (num, den) = format.frame_interval;
     if num > 0 && Duration::from_secs_f64(f64::from(num) / f64::from(den)) >= config.stall_timeout {
@@ -295,6 +319,18 @@ pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, Dr
             repeat = file.at_end == AtEnd::Loop,
             recorded = file.rate == ReplayRate::Recorded,
             "replaying a recorded sequence"
+        );
+    }
+    if let SourceConfig::Sim {
+        scene,
+        frames_per_second,
+    } = &config.source
+    {
+        tracing::info!(
+            scene = %scene.display(),
+            frames_per_second,
+            truth = %services.full_name(vservo_messages::names::SIM_TRUTH),
+            "rendering the simulated cell's truth"
         );
     }
     tracing::info!(

@@ -1,0 +1,310 @@
+//! The `sim` frame source: a truth publisher in this test and the source render frames whose
+//! holes are where the camera model projects them, on the source's own timer, without heap
+//! use per frame; no truth, or a truth older than the stall time-out, is a stall. Then the
+//! `vservo-camera` process with `kind = "sim"` publishes such frames to another process.
+
+use std::mem::MaybeUninit;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use nalgebra::{Isometry3, Vector2, Vector6};
+use vservo_camera::{CameraError, FrameSource, PixelFormat};
+use vservo_camera_driver::{SimSource, object_in_camera};
+use vservo_hil_tests::frames::{Stop, camera_counters, run_camera};
+use vservo_math::camera::Camera;
+use vservo_math::pose::isometry_from_pose_vector;
+use vservo_messages::{Outlet, Services, SimTruth, SourceKind, monotonic_now_ns, open_node};
+use vservo_sim::scene::Scene;
+use vservo_test_support::{CountingAllocator, counting};
+
+#[global_allocator]
+static GLOBAL: CountingAllocator = CountingAllocator;
+
+const PATIENCE: Duration = Duration::from_secs(60);
+
+fn scene_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim-scene.toml")
+}
+
+fn scene() -> Scene {
+    Scene::load(&scene_path()).unwrap()
+}
+
+fn namespace(test: &str) -> String {
+    format!("vservo-test-{}-sim-{test}", std::process::id())
+}
+
+fn pose(w: [f64; 6]) -> Isometry3<f64> {
+    isometry_from_pose_vector(&Vector6::from_row_slice(&w))
+}
+
+fn truth(sequence: u64, pose: &Isometry3<f64>) -> SimTruth {
+    let t = pose.translation.vector;
+    let q = pose.rotation.quaternion();
+    SimTruth {
+        sequence,
+        time_ns: monotonic_now_ns(),
+        object_in_camera: [t.x, t.y, t.z, q.i, q.j, q.k, q.w],
+        ..SimTruth::default()
+    }
+}
+
+fn publish(outlet: &Outlet<SimTruth, ()>, sequence: u64, pose: &Isometry3<f64>) {
+    outlet.send_copy(truth(sequence, pose)).unwrap();
+}
+
+/// Where the camera model puts each hole's centre (distorted pixels).
+fn projected_holes(scene: &Scene, pose: &Isometry3<f64>) -> Vec<Vector2<f64>> {
+    scene
+        .holes
+        .iter()
+        .map(|hole| {
+            let p = pose * hole.centre;
+            pixel(&scene.camera, p.x / p.z, p.y / p.z)
+        })
+        .collect()
+}
+
+fn pixel(camera: &Camera, x: f64, y: f64) -> Vector2<f64> {
+    camera.pixel_from_normalised(&Vector2::new(x, y)).coords
+}
+
+/// Darkness-weighted centroid of the pixels below `threshold` within `half` px of `around`.
+fn dark_centroid(frame: &[u8], width: usize, around: Vector2<f64>, half: f64) -> Vector2<f64> {
+    let threshold = 110.0;
+    let height = frame.len() / width;
+    let (mut sum, mut su, mut sv) = (0.0, 0.0, 0.0);
+    let (u0, u1) = (
+        (around.x - half).max(0.0) as usize,
+        ((around.x + half) as usize).min(width - 1),
+    );
+    let (v0, v1) = (
+        (around.y - half).max(0.0) as usize,
+        ((around.y + half) as usize).min(height - 1),
+    );
+    for v in v0..=v1 {
+        for u in u0..=u1 {
+            let darkness = threshold - f64::from(frame[v * width + u]);
+            if darkness > 0.0 {
+                sum += darkness;
+                su += darkness * u as f64;
+                sv += darkness * v as f64;
+            }
+        }
+    }
+    assert!(sum > 0.0, "no dark blob near {around:?}");
+    Vector2::new(su / sum, sv / sum)
+}
+
+fn assert_holes_where_projected(scene: &Scene, pose: &Isometry3<f64>, frame: &[u8]) {
+    let width = scene.resolution()[0] as usize;
+    for (index, expected) in projected_holes(scene, pose).into_iter().enumerate() {
+        let measured = dark_centroid(frame, width, expected, 25.0);
+        let error = (measured - expected).norm();
+        assert!(
+            error < 0.5,
+            "hole {index}: rendered at {measured:?}, projected {expected:?} ({error:.3} px)"
+        );
+    }
+}
+
+#[test]
+fn truth_quaternions_are_read_as_i_j_k_w() {
+    let pose = pose([1.0, -2.0, 30.0, 0.3, -0.2, 0.1]);
+    let back = object_in_camera(&truth(1, &pose));
+    assert!((back.translation.vector - pose.translation.vector).norm() < 1e-12);
+    assert!(back.rotation.angle_to(&pose.rotation) < 1e-12);
+}
+
+#[test]
+fn rendered_holes_are_where_the_camera_model_projects_the_truth() {
+    let scene = scene();
+    let (node, _) = open_node("sim-source-test").unwrap();
+    let services = Services::new(&node, &namespace("projection"));
+    let mut source = SimSource::open(&services, &scene, 100, Duration::from_millis(200)).unwrap();
+    let outlet = services.sim_truth().unwrap().outlet().unwrap();
+    let format = source.format();
+    assert_eq!(
+        (format.width, format.height, format.stride),
+        (640, 480, 640)
+    );
+    assert_eq!(format.pixel_format, PixelFormat::Grey);
+    assert_eq!(format.frame_interval, (1, 100));
+    let mut buffer = vec![MaybeUninit::<u8>::uninit(); 640 * 480];
+
+    let poses = [
+        pose([0.0, 0.0, 30.0, 0.0, 0.0, 0.0]),
+        pose([2.0, -1.5, 28.0, 0.2, 0.15, -0.1]),
+        pose([-3.0, 2.0, 35.0, -0.3, -0.1, 0.25]),
+    ];
+    let mut stamps = Vec::new();
+    let mut sequences = Vec::new();
+    for (k, pose) in poses.iter().cycle().take(30).enumerate() {
+        publish(&outlet, k as u64, pose);
+        // After start-up (the first frame connects to the truth publisher) nothing is
+        // allocated per frame: not the tick, not the truth, not the rendering.
+        let (result, allocations) = counting(|| {
+            source
+                .next_frame_into(Duration::from_secs(1), &mut buffer)
+                .map(|(info, frame)| (info, frame.as_ptr()))
+        });
+        let (info, start) = result.unwrap();
+        assert_eq!(start, buffer.as_ptr().cast(), "rendered elsewhere");
+        if k > 0 {
+            assert_eq!(allocations, 0, "frame {k} allocated");
+        }
+        // SAFETY: next_frame_into initialised all 640×480 bytes.
+        let frame: Vec<u8> = buffer.iter().map(|b| unsafe { b.assume_init() }).collect();
+        assert_holes_where_projected(&scene, pose, &frame);
+        stamps.push(info.timestamp.as_nanos() as u64);
+        sequences.push(info.sequence);
+    }
+    // Sequence numbers count the source's ticks (a tick this slow consumer missed is a gap);
+    // capture times are CLOCK_MONOTONIC at render: on the tick, or later by less than a
+    // period when the call came late.
+    assert!(
+        sequences.windows(2).all(|pair| pair[1] > pair[0]),
+        "{sequences:?}"
+    );
+    for k in 1..stamps.len() {
+        let ticks = f64::from(sequences[k] - sequences[0]) * 10e6;
+        let elapsed = (stamps[k] - stamps[0]) as f64;
+        assert!(
+            (elapsed - ticks).abs() < 10e6,
+            "frame {k}: {elapsed} ns after the first, {ticks} ns of ticks"
+        );
+    }
+    assert!(*stamps.last().unwrap() <= monotonic_now_ns());
+}
+
+#[test]
+fn no_truth_or_stale_truth_is_a_stall_not_a_frame() {
+    let scene = scene();
+    let (node, _) = open_node("sim-source-test").unwrap();
+    let services = Services::new(&node, &namespace("stall"));
+    let stall_timeout = Duration::from_millis(100);
+    let mut source = SimSource::open(&services, &scene, 100, stall_timeout).unwrap();
+    let outlet = services.sim_truth().unwrap().outlet().unwrap();
+
+    // No truth yet: a stall after the caller's time-out.
+    let start = Instant::now();
+    let result = source.next_frame(Duration::from_millis(50));
+    assert!(matches!(result, Err(CameraError::Timeout(_))), "{result:?}");
+    assert!(start.elapsed() >= Duration::from_millis(50));
+
+    // One truth: rendered again on every tick while it is younger than the stall time-out
+    // (the scene is still there), then no more frames.
+    let still = pose([0.0, 0.0, 30.0, 0.0, 0.0, 0.0]);
+    publish(&outlet, 1, &still);
+    let published = Instant::now();
+    let mut frames = 0;
+    loop {
+        match source.next_frame(Duration::from_millis(30)) {
+            Ok(frame) => {
+                assert!(published.elapsed() <= stall_timeout + Duration::from_millis(15));
+                assert_holes_where_projected(&scene, &still, frame.luma);
+                frames += 1;
+            }
+            Err(CameraError::Timeout(_)) => break,
+            Err(other) => panic!("{other}"),
+        }
+        assert!(published.elapsed() < PATIENCE);
+    }
+    assert!(frames >= 3, "{frames} frames from a fresh truth");
+    assert!(published.elapsed() >= stall_timeout);
+    // Stale stays stale: still no frame.
+    assert!(matches!(
+        source.next_frame(Duration::from_millis(30)),
+        Err(CameraError::Timeout(_))
+    ));
+    // A new truth resumes the frames at once.
+    publish(&outlet, 2, &still);
+    assert!(source.next_frame(Duration::from_millis(100)).is_ok());
+}
+
+#[test]
+fn the_camera_process_publishes_rendered_frames() {
+    let namespace = namespace("process");
+    let scratch = std::env::temp_dir().join(format!("vservo-sim-camera-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).unwrap();
+    let config = scratch.join("camera.toml");
+    std::fs::write(
+        &config,
+        format!(
+            r#"
+[service]
+namespace = "{namespace}"
+wait_for_subscribers = 1
+
+[source]
+kind = "sim"
+stall_timeout_ms = 200
+
+[sim]
+scene = "{}"
+frames_per_second = 100
+"#,
+            scene_path().display()
+        ),
+    )
+    .unwrap();
+
+    // The cell: truth at 100 Hz from another thread, until the test ends.
+    let running = Arc::new(AtomicBool::new(true));
+    let cell = {
+        let running = Arc::clone(&running);
+        let namespace = namespace.clone();
+        std::thread::spawn(move || {
+            let (node, _) = open_node("sim-source-test-cell").unwrap();
+            let services = Services::new(&node, &namespace);
+            let outlet = services.sim_truth().unwrap().outlet().unwrap();
+            let still = pose([1.0, -0.5, 30.0, 0.1, -0.05, 0.2]);
+            let mut sequence = 0;
+            while running.load(Ordering::SeqCst) {
+                publish(&outlet, sequence, &still);
+                sequence += 1;
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        })
+    };
+
+    let scene = scene();
+    let still = pose([1.0, -0.5, 30.0, 0.1, -0.05, 0.2]);
+    let mut camera = Command::new(env!("CARGO_BIN_EXE_vservo-camera"));
+    camera.arg("--config").arg(&config);
+    let run = run_camera(
+        &namespace,
+        camera,
+        Duration::from_secs(2),
+        Stop::AfterFrames(20),
+        PATIENCE,
+        |header, payload| {
+            assert_eq!(
+                (header.width, header.height, header.stride),
+                (640, 480, 640)
+            );
+            assert_holes_where_projected(&scene, &still, payload);
+            true
+        },
+    );
+    running.store(false, Ordering::SeqCst);
+    cell.join().unwrap();
+    let _ = std::fs::remove_dir_all(&scratch);
+    assert!(run.status.success(), "camera failed: {}", run.stderr);
+    eprintln!("measured: {}", run.latency_report());
+    assert!(run.frames.len() >= 20);
+    for (k, frame) in run.frames.iter().enumerate() {
+        assert_eq!(
+            SourceKind::from_code(frame.header.source_kind),
+            Some(SourceKind::Sim)
+        );
+        assert!(frame.in_shared_memory && frame.pixels_ok, "frame {k}");
+        assert!(frame.header.publish_time_ns >= frame.header.stamp.capture_time_ns);
+    }
+    let (published, _, _) =
+        camera_counters(&run.stdout).unwrap_or_else(|| panic!("{}", run.stdout));
+    assert_eq!(published, run.frames.len() as u64);
+}
