@@ -6,6 +6,7 @@ pub mod arm;
 pub mod output;
 pub mod plant;
 pub mod plots;
+pub mod recording;
 pub mod render;
 pub mod runner;
 pub mod scenario;
