@@ -217,7 +217,7 @@ pub fn read_truth(directory: &Path) -> Result<Vec<TruthRow>, RecordError> {
             problem,
         };
         let fields: Vec<&str> = line.split(',').collect();
-        if fields.len() < 8 || (fields.len() - 8) % 5 != 0 {
+        if fields.len() < 8 || !(fields.len() - 8).is_multiple_of(5) {
             return Err(bad(format!(
                 "{} fields: expected 8 + 5 per hole",
                 fields.len()
