@@ -243,7 +243,7 @@ fn the_camera_process_publishes_rendered_frames() {
         format!(
             r#"
 [service]
-namespace = "{namespace}"
+namespace = "not-this-one"
 wait_for_subscribers = 1
 
 [source]
@@ -281,7 +281,10 @@ frames_per_second = 100
     let scene = scene();
     let still = pose([1.0, -0.5, 30.0, 0.1, -0.05, 0.2]);
     let mut camera = Command::new(env!("CARGO_BIN_EXE_vservo-camera"));
-    camera.arg("--config").arg(&config);
+    camera
+        .arg("--config")
+        .arg(&config)
+        .args(["--namespace", &namespace]);
     let run = run_camera(
         &namespace,
         camera,

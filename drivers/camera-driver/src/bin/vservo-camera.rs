@@ -20,6 +20,9 @@ struct Args {
     /// The configuration file (see docs/camera.md).
     #[arg(long, default_value = "config/camera.toml")]
     config: PathBuf,
+    /// Overrides the file's `service.namespace` (tests run instances side by side).
+    #[arg(long)]
+    namespace: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -27,7 +30,15 @@ fn main() -> ExitCode {
     let args = Args::parse();
     let result = DriverConfig::load(&args.config)
         .map_err(|error| error_chain(&error))
-        .and_then(|config| {
+        .and_then(|mut config| {
+            if let Some(namespace) = &args.namespace {
+                if namespace.is_empty() || namespace.contains(char::is_whitespace) {
+                    return Err(format!(
+                        "--namespace {namespace:?}: must be non-empty without spaces"
+                    ));
+                }
+                config.namespace.clone_from(namespace);
+            }
             // Before anything else, so a signal during start-up is a clean shutdown too.
             let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
             run(&config, &shutdown).map_err(|error| error_chain(&error))
