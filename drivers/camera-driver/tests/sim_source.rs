@@ -146,12 +146,19 @@ fn rendered_holes_are_where_the_camera_model_projects_the_truth() {
         publish(&outlet, k as u64, pose);
         // After start-up (the first frame connects to the truth publisher) nothing is
         // allocated per frame: not the tick, not the truth, not the rendering.
+        let called = monotonic_now_ns();
         let (result, allocations) = counting(|| {
             source
                 .next_frame_into(Duration::from_secs(1), &mut buffer)
                 .map(|(info, frame)| (info, frame.as_ptr()))
         });
         let (info, start) = result.unwrap();
+        let returned = monotonic_now_ns();
+        let stamp = info.timestamp.as_nanos() as u64;
+        assert!(
+            (called..=returned).contains(&stamp),
+            "frame {k} stamped outside its call"
+        );
         assert_eq!(start, buffer.as_ptr().cast(), "rendered elsewhere");
         if k > 0 {
             assert_eq!(allocations, 0, "frame {k} allocated");
@@ -163,8 +170,10 @@ fn rendered_holes_are_where_the_camera_model_projects_the_truth() {
         sequences.push(info.sequence);
     }
     // Sequence numbers count the source's ticks (a tick this slow consumer missed is a gap);
-    // capture times are CLOCK_MONOTONIC at render: on the tick, or later by about a period
-    // when the call came late (bound with slack for a loaded machine).
+    // capture times are CLOCK_MONOTONIC at render, inside the call: on the tick, or later by
+    // up to a period when the call came late (missed ticks are skipped), so the stamps follow
+    // the tick count to within that lateness (2 periods: slack for preemption on a loaded
+    // machine).
     assert!(
         sequences.windows(2).all(|pair| pair[1] > pair[0]),
         "{sequences:?}"
@@ -173,7 +182,7 @@ fn rendered_holes_are_where_the_camera_model_projects_the_truth() {
         let ticks = f64::from(sequences[k] - sequences[0]) * 10e6;
         let elapsed = (stamps[k] - stamps[0]) as f64;
         assert!(
-            (elapsed - ticks).abs() < 10e6,
+            (elapsed - ticks).abs() < 20e6,
             "frame {k}: {elapsed} ns after the first, {ticks} ns of ticks"
         );
     }
