@@ -327,3 +327,59 @@ frames_per_second = 100
         camera_counters(&run.stdout).unwrap_or_else(|| panic!("{}", run.stdout));
     assert_eq!(published, run.frames.len() as u64);
 }
+
+#[test]
+fn the_camera_process_reports_a_stall_when_the_cell_stops() {
+    let namespace = namespace("process-stall");
+    let scratch =
+        std::env::temp_dir().join(format!("vservo-sim-camera-stall-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).unwrap();
+    let config = scratch.join("camera.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[service]\n[source]\nkind = \"sim\"\nstall_timeout_ms = 100\n[sim]\nscene = \"{}\"\n",
+            scene_path().display()
+        ),
+    )
+    .unwrap();
+    let mut camera = Command::new(env!("CARGO_BIN_EXE_vservo-camera"))
+        .arg("--config")
+        .arg(&config)
+        .args(["--namespace", &namespace])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The cell publishes for a while, then stops (as if it died).
+    let (node, _) = open_node("sim-source-test-cell").unwrap();
+    let services = Services::new(&node, &namespace);
+    let outlet = services.sim_truth().unwrap().outlet().unwrap();
+    let still = pose([0.0, 0.0, 30.0, 0.0, 0.0, 0.0]);
+    for sequence in 0..30 {
+        publish(&outlet, sequence, &still);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    // SAFETY: kill(2) on the child we started.
+    unsafe { libc::kill(camera.id() as i32, libc::SIGTERM) };
+    let start = Instant::now();
+    let status = loop {
+        if let Some(status) = camera.try_wait().unwrap() {
+            break status;
+        }
+        assert!(start.elapsed() < PATIENCE, "the camera did not stop");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let output = camera.wait_with_output().unwrap();
+    let _ = std::fs::remove_dir_all(&scratch);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(status.success(), "{stderr}");
+    let (published, _, stalls) = camera_counters(&stdout).unwrap_or_else(|| panic!("{stdout}"));
+    // Frames while the truth came (and up to the stall time-out after), then stalls: 800 ms
+    // without truth at a 100 ms time-out.
+    assert!(published > 0, "{stdout}");
+    assert!(stalls >= 3, "{stdout}");
+    assert!(stderr.contains("camera stall"), "{stderr}");
+}
