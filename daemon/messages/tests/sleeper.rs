@@ -82,7 +82,7 @@ fn the_sleeper_wakes_on_data_deadline_and_signal_without_allocating() {
 
     for k in 0..20u64 {
         // Publishing loans a sample, and iceoryx2 0.10 allocates the loan's shared state
-        // (an `ArcThreadSafetyPolicy` of 48 bytes, src/port/details/chunk_mut_shared_state.rs:102):
+        // (an `Rc` of 48 bytes, iceoryx2-0.10.0 src/port/details/chunk_mut_shared_state.rs:102):
         // one allocation per sample sent, on every publisher. The first send on a stream also
         // connects to its subscribers (start-up, not counted here).
         let (_, count, bytes) = counting_bytes(|| {
