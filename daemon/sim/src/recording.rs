@@ -9,7 +9,8 @@
 //! (the coverage-weighted centroid of the hole as drawn, noise-free).
 //!
 //! Trajectories: a CSV of pose vectors (`x_cm,y_cm,z_cm,phi_rad,alpha_rad,psi_rad` per line;
-//! lines starting with `#` or a letter are skipped) or a straight line between two poses.
+//! lines starting with `#` or a letter are skipped), a straight line between two poses, or a
+//! scenario's start → goal line.
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -21,6 +22,7 @@ use vservo_camera::{FileSequenceError, FileSequenceWriter};
 use vservo_math::pose::isometry_from_pose_vector;
 
 use crate::render::RenderError;
+use crate::scenario::Scenario;
 use crate::scene::Scene;
 
 /// The ground-truth file of a rendered sequence.
@@ -90,6 +92,18 @@ pub fn straight_trajectory(from: [f64; 6], to: [f64; 6], frames: usize) -> Vec<V
             a + (b - a) * s
         })
         .collect()
+}
+
+/// The straight path of a scenario from its start pose to its goal pose, one pose per step of
+/// its run (`duration_s · rate_hz + 1` poses): what an ideal servo would sweep. Only the poses
+/// are taken; the scene file gives the camera and the object.
+pub fn scenario_trajectory(scenario: &Scenario) -> Vec<Vector6<f64>> {
+    let (start, goal) = (scenario.start_pose(), scenario.goal_pose());
+    straight_trajectory(
+        std::array::from_fn(|i| start[i]),
+        std::array::from_fn(|i| goal[i]),
+        scenario.steps() + 1,
+    )
 }
 
 /// Reads a trajectory CSV (one pose vector per line).
@@ -271,6 +285,17 @@ mod tests {
             straight_trajectory([1.0; 6], [2.0; 6], 1),
             vec![Vector6::repeat(1.0)]
         );
+    }
+
+    #[test]
+    fn a_scenario_gives_its_start_to_goal_line() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../config/scenarios/seed-general.toml");
+        let scenario = Scenario::load(&path).unwrap();
+        let poses = scenario_trajectory(&scenario);
+        assert_eq!(poses.len(), scenario.steps() + 1);
+        assert_eq!(poses[0], scenario.start_pose());
+        assert!((poses.last().unwrap() - scenario.goal_pose()).norm() < 1e-12);
     }
 
     #[test]

@@ -87,5 +87,37 @@ fn bad_input_is_one_line_and_exit_code_1() {
         .output()
         .unwrap();
     assert_eq!(output.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&output.stderr).contains("--poses FILE, or --from and --to"));
+    assert!(
+        String::from_utf8_lossy(&output.stderr)
+            .contains("--poses FILE, --scenario FILE, or --from and --to")
+    );
+}
+
+#[test]
+fn a_scenario_renders_its_start_to_goal_path_at_its_rate() {
+    let out = std::env::temp_dir().join(format!("vservo-render-scenario-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let scenario =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios/seed-general.toml");
+    let output = Command::new(env!("CARGO_BIN_EXE_vservo-render"))
+        .arg("--scene")
+        .arg(scene())
+        .arg("--out")
+        .arg(&out)
+        .arg("--scenario")
+        .arg(&scenario)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    // seed-general: 2 s at 100 Hz, start (0, 0, 30, 0, 0, 0) → goal (0.5, −0.5, 35, −0.3, 0.3, 0).
+    let truth = read_truth(&out).unwrap();
+    assert_eq!(truth.len(), 201);
+    assert_eq!(truth[1].capture_time_ns, 10_000_000);
+    assert_eq!(truth[0].pose[2], 30.0);
+    assert!((truth[200].pose[2] - 35.0).abs() < 1e-9);
+    std::fs::remove_dir_all(&out).unwrap();
 }

@@ -4,6 +4,7 @@
 //!   vservo-render --scene config/sim-scene.toml --out recordings/drift \
 //!       --from 0,0,30,0,0,0 --to 2,-1,28,0.1,0.1,0 --frames 200
 //!   vservo-render --scene config/sim-scene.toml --out recordings/path --poses poses.csv
+//!   vservo-render --out recordings/seed --scenario config/scenarios/seed-general.toml
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,8 +13,10 @@ use std::time::Duration;
 use clap::Parser;
 use vservo_runtime::shell::error_chain;
 use vservo_sim::recording::{
-    RecordError, RecordSettings, read_trajectory, record_sequence, straight_trajectory,
+    RecordError, RecordSettings, read_trajectory, record_sequence, scenario_trajectory,
+    straight_trajectory,
 };
+use vservo_sim::scenario::Scenario;
 use vservo_sim::scene::Scene;
 
 #[derive(Parser)]
@@ -29,8 +32,12 @@ struct Args {
     #[arg(long)]
     out: PathBuf,
     /// A trajectory CSV: x_cm,y_cm,z_cm,phi_rad,alpha_rad,psi_rad per line (object in camera).
-    #[arg(long, conflicts_with_all = ["from", "to"])]
+    #[arg(long, conflicts_with_all = ["from", "to", "scenario"])]
     poses: Option<PathBuf>,
+    /// A scenario file: its start → goal poses, one frame per step, at its rate (its camera is
+    /// not used: the scene gives the camera).
+    #[arg(long, conflicts_with_all = ["from", "to"])]
+    scenario: Option<PathBuf>,
     /// First pose of a straight trajectory, X,Y,Z,φ,α,ψ (cm, rad).
     #[arg(long, value_parser = parse_pose, allow_hyphen_values = true, requires = "to")]
     from: Option<[f64; 6]>,
@@ -40,9 +47,10 @@ struct Args {
     /// Frames of a straight trajectory.
     #[arg(long, default_value_t = 100)]
     frames: usize,
-    /// Recorded frame rate (capture times are k / fps after the start).
-    #[arg(long, default_value_t = 100)]
-    fps: u32,
+    /// Recorded frame rate (capture times are k / fps after the start); default: the
+    /// scenario's rate, else 100.
+    #[arg(long)]
+    fps: Option<u32>,
     #[arg(long, default_value_t = 0)]
     first_sequence: u64,
     /// Capture time of the first frame, ms.
@@ -56,7 +64,7 @@ enum RenderToolError {
     Scene(#[from] vservo_sim::ScenarioError),
     #[error(transparent)]
     Record(#[from] RecordError),
-    #[error("give a trajectory: --poses FILE, or --from and --to")]
+    #[error("give a trajectory: --poses FILE, --scenario FILE, or --from and --to")]
     NoTrajectory,
 }
 
@@ -73,13 +81,19 @@ fn parse_pose(text: &str) -> Result<[f64; 6], String> {
 
 fn run(args: &Args) -> Result<usize, RenderToolError> {
     let scene = Scene::load(&args.scene)?;
-    let trajectory = match (&args.poses, &args.from, &args.to) {
-        (Some(path), _, _) => read_trajectory(path)?,
-        (None, Some(from), Some(to)) => straight_trajectory(*from, *to, args.frames),
+    let mut rate = 100;
+    let trajectory = match (&args.poses, &args.scenario, &args.from, &args.to) {
+        (Some(path), _, _, _) => read_trajectory(path)?,
+        (None, Some(path), _, _) => {
+            let scenario = Scenario::load(path)?;
+            rate = scenario.file.rate_hz.round().max(1.0) as u32;
+            scenario_trajectory(&scenario)
+        }
+        (None, None, Some(from), Some(to)) => straight_trajectory(*from, *to, args.frames),
         _ => return Err(RenderToolError::NoTrajectory),
     };
     let settings = RecordSettings {
-        frames_per_second: args.fps,
+        frames_per_second: args.fps.unwrap_or(rate),
         first_sequence: args.first_sequence,
         start_time: Duration::from_millis(args.start_ms),
     };
