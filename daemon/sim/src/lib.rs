@@ -8,9 +8,11 @@ pub mod cell;
 pub mod output;
 pub mod plant;
 pub mod plots;
+pub mod recording;
 pub mod render;
 pub mod runner;
 pub mod scenario;
+pub mod scene;
 pub mod trace;
 
 use std::path::PathBuf;
