@@ -491,7 +491,7 @@ pub struct CameraVelocity {
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("VservoSimTruth")]
 pub struct SimTruth {
-    /// Counts cycles of the cell.
+    /// Periods of the cell since it started (a skipped deadline leaves a gap).
     pub sequence: u64,
     /// CLOCK_MONOTONIC time the state holds for.
     pub time_ns: u64,

@@ -456,7 +456,9 @@ pub fn run_on<T: CanTransport + Send + 'static>(
         }
         let t_s = (deadline - start_ns) as f64 * 1e-9;
         let truth = SimTruth {
-            sequence: stats.cycles,
+            // Periods since start: a deadline skipped under load leaves a gap, as a
+            // dropped camera frame does.
+            sequence: (deadline - start_ns) / config.period_ns,
             time_ns: deadline,
             object_in_camera: pose_array(&config.object_in_camera(&q[..count], t_s)),
             joint_positions: q,
