@@ -15,7 +15,8 @@ pub struct SetPoint {
     pub sequence: u64,
     /// CLOCK_MONOTONIC capture time of the originating camera frame.
     pub capture_time_ns: u64,
-    /// Joint increments (rad) relative to the currently commanded positions.
+    /// Joint motion (rad) the visual loop wants over the next period, added to the goal.
+    /// Non-finite increments are ignored.
     pub increments: [f64; MAX_JOINTS],
 }
 
@@ -77,6 +78,9 @@ pub struct JointStates {
     pub position: [f64; MAX_JOINTS],
     /// Commanded positions (rad) and velocities (rad/s).
     pub commanded: [f64; MAX_JOINTS],
+    /// The integrated set point (rad) the limiter moves the command towards; equal to the
+    /// command whenever the stream is not fresh.
+    pub goal: [f64; MAX_JOINTS],
     pub velocity: [f64; MAX_JOINTS],
     pub drive_state: [DriveState; MAX_JOINTS],
     pub statusword: [u16; MAX_JOINTS],
@@ -110,6 +114,7 @@ impl<T: CanTransport> JointDriver<T> {
             joints: master.joints(),
             position: [0.0; MAX_JOINTS],
             commanded: [0.0; MAX_JOINTS],
+            goal: [0.0; MAX_JOINTS],
             velocity: [0.0; MAX_JOINTS],
             drive_state: [DriveState::default(); MAX_JOINTS],
             statusword: [0; MAX_JOINTS],
@@ -130,8 +135,16 @@ impl<T: CanTransport> JointDriver<T> {
             latency: LatencyStats::default(),
             states,
         };
+        driver.goal_to_command();
         driver.refresh_states(None);
         driver
+    }
+
+    /// Drops what remains of the goal: the joints aim where they are commanded now.
+    fn goal_to_command(&mut self) {
+        for joint in 0..self.master.joints() {
+            self.goal[joint] = self.master.commanded(joint).position;
+        }
     }
 
     /// Offers a set point; the newest one wins at the next cycle.
@@ -182,9 +195,15 @@ impl<T: CanTransport> JointDriver<T> {
             self.pending = None;
         }
         if let Some(set_point) = self.pending.take() {
-            for joint in 0..self.master.joints() {
-                self.goal[joint] =
-                    self.master.commanded(joint).position + set_point.increments[joint];
+            let config = self.master.config();
+            for (joint, limits) in config.joints.iter().enumerate() {
+                let increment = set_point.increments[joint];
+                if increment.is_finite() {
+                    // Clamped so the goal never winds up beyond a limit the command cannot
+                    // follow to.
+                    self.goal[joint] =
+                        (self.goal[joint] + increment).clamp(limits.lower, limits.upper);
+                }
             }
             self.last_sequence = Some(set_point.sequence);
             self.stream = StreamState::Fresh;
@@ -205,6 +224,9 @@ impl<T: CanTransport> JointDriver<T> {
             _ => MotionRequest::Stop,
         };
         let report = self.master.cycle(request)?;
+        if self.stream != StreamState::Fresh || self.master.mode() != MasterMode::Operational {
+            self.goal_to_command();
+        }
         if let Some(capture_ns) = applied {
             self.latency
                 .record(report.write_ns.saturating_sub(capture_ns));
@@ -224,6 +246,7 @@ impl<T: CanTransport> JointDriver<T> {
             let commanded = master.commanded(joint);
             states.position[joint] = master.actual(joint);
             states.commanded[joint] = commanded.position;
+            states.goal[joint] = self.goal[joint];
             states.velocity[joint] = commanded.velocity;
             states.drive_state[joint] = master.drive_state(joint);
             states.statusword[joint] = master.statusword(joint);

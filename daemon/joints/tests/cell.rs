@@ -52,6 +52,16 @@ fn drives_stop_when_the_master_falls_silent() {
 }
 
 #[test]
+fn a_stream_of_increments_is_applied_in_full() {
+    scenarios::a_stream_of_increments_is_applied_in_full("crs-a465.toml", WINDOW_MS, bus());
+}
+
+#[test]
+fn a_hold_drops_the_rest_of_the_goal() {
+    scenarios::a_hold_drops_the_rest_of_the_goal("crs-a255.toml", WINDOW_MS, bus());
+}
+
+#[test]
 fn stale_stream_holds_then_stops() {
     scenarios::stale_stream_holds_then_stops("crs-a255.toml", WINDOW_MS, bus());
 }

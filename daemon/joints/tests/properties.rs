@@ -162,8 +162,14 @@ fn arbitrary_frames_on_the_bus_never_change_the_targets_sent() {
 #[test]
 fn no_set_point_stream_drives_a_command_beyond_the_limits() {
     let bus = UserBus::new();
-    let (cell, mut driver) =
-        scenarios::bring_up(scenarios::config("crs-a255.toml", 500), move || bus.join());
+    // Wild streams integrate into goals at the limits, so the joints reverse at full speed,
+    // which the simulated servo lag follows with more than the configured following-error
+    // window; a fault would freeze the command and end the test's reach, so widen it.
+    let mut config = scenarios::config("crs-a255.toml", 500);
+    for joint in &mut config.joints {
+        joint.following_error_rad = 1.0;
+    }
+    let (cell, mut driver) = scenarios::bring_up(config, move || bus.join());
     let n = cell.config.joints.len();
     let dt = cell.config.cycle_s();
     let mut rng = StdRng::seed_from_u64(4);
@@ -182,6 +188,7 @@ fn no_set_point_stream_drives_a_command_beyond_the_limits() {
             });
         }
         let states = *driver.cycle().unwrap();
+        assert_eq!(states.fault, None, "cycle {sequence}");
         for joint in 0..n {
             let limits = &cell.config.joints[joint];
             let eps = 1e-9;

@@ -143,7 +143,7 @@ pub fn follows_a_trajectory<T: CanTransport + Send + 'static>(
             sequence += 1;
             let mut increments = [0.0; MAX_JOINTS];
             for (joint, increment) in increments.iter_mut().enumerate().take(n) {
-                *increment = reference(k + 2, joint) - driver.states().commanded[joint];
+                *increment = reference(k + 2, joint) - driver.states().goal[joint];
             }
             let capture_time_ns = driver.now_ns();
             driver.submit(SetPoint {
@@ -199,7 +199,7 @@ pub fn track<T: CanTransport>(
     let states = *driver.states();
     let mut increments = [0.0; MAX_JOINTS];
     for joint in 0..states.joints {
-        increments[joint] = goal[joint] - states.commanded[joint];
+        increments[joint] = goal[joint] - states.goal[joint];
     }
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
@@ -466,6 +466,92 @@ pub fn drives_stop_when_the_master_falls_silent<T: CanTransport + Send + 'static
         assert_eq!(status.target, status.actual, "holds where it stopped");
     }
     let _ = consumer_ms;
+}
+
+/// A stream of small increments, one per cycle and well within the limits, is applied in
+/// full: the command ends exactly at the start plus their sum (the goal integrates them; the
+/// limiter only shapes the motion towards it).
+pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let mut config = config(config_name, window_ms);
+    config.stream.stale_cycles = 20;
+    let (cell, mut driver) = bring_up(config, open);
+    let n = cell.config.joints.len();
+    let start = driver.states().commanded;
+    let increment = |joint: usize| if joint.is_multiple_of(2) { 0.002 } else { -0.0015 };
+    let set_points = 80u64;
+    let capture_time_ns = driver.now_ns();
+    for sequence in 1..=set_points {
+        let mut increments = [0.0; MAX_JOINTS];
+        for joint in 0..n {
+            increments[joint] = increment(joint);
+        }
+        driver.submit(SetPoint {
+            sequence,
+            capture_time_ns,
+            increments,
+        });
+        driver.cycle().unwrap();
+    }
+    // Fewer cycles than the stale limit: the goal is still live while the command arrives.
+    // The limiter brakes conservatively, so the command needs a few cycles to arrive;
+    // all fewer than the stale limit, so the goal is still live.
+    for _ in 1..cell.config.stream.stale_cycles {
+        driver.cycle().unwrap();
+    }
+    let states = *driver.states();
+    assert_eq!(states.stream, StreamState::Fresh);
+    for joint in 0..n {
+        let expected = start[joint] + set_points as f64 * increment(joint);
+        assert!(
+            (states.commanded[joint] - expected).abs() < 1e-9,
+            "joint {joint}: commanded {} expected {expected}",
+            states.commanded[joint]
+        );
+        assert_eq!(states.velocity[joint], 0.0, "arrived at rest");
+    }
+}
+
+/// A hold drops what remains of the goal: with the goal far ahead, the stale stream ramps
+/// the command to rest where it is, and it never moves towards the old goal again.
+pub fn a_hold_drops_the_rest_of_the_goal<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let (_cell, mut driver) = bring_up(config(config_name, window_ms), open);
+    let start = driver.states().commanded[0];
+    let mut increments = [0.0; MAX_JOINTS];
+    increments[0] = 2.0; // far more than the stale limit's cycles can cover
+    let capture_time_ns = driver.now_ns();
+    driver.submit(SetPoint {
+        sequence: 1,
+        capture_time_ns,
+        increments,
+    });
+    let mut states = *driver.cycle().unwrap();
+    while states.stream != StreamState::Holding {
+        states = *driver.cycle().unwrap();
+    }
+    while states.velocity[0] != 0.0 {
+        states = *driver.cycle().unwrap();
+        assert_eq!(
+            states.goal[0], states.commanded[0],
+            "the goal follows the command"
+        );
+    }
+    let rest = states.commanded[0];
+    assert!(rest > start && rest < start + 1.0, "stopped short: {rest}");
+    for _ in 0..20 {
+        states = *driver.cycle().unwrap();
+        assert_eq!(
+            states.commanded[0], rest,
+            "no motion towards the dropped goal"
+        );
+    }
 }
 
 /// The set-point stream stops: hold after `stale_cycles`, controlled stop later, and old
