@@ -15,6 +15,7 @@ pub mod motion;
 pub mod nmt;
 pub mod pdo;
 pub mod process;
+pub mod process_config;
 pub mod sdo;
 pub mod state;
 

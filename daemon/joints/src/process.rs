@@ -3,26 +3,35 @@
 //! ones are counted as superseded), submits it, runs the bus cycle (which sleeps to its
 //! absolute deadline on CLOCK_MONOTONIC) and publishes a [`JointState`]. Stale streams are
 //! the driver's business; on SIGTERM/SIGINT the joints come to a controlled stop first.
+//! The configuration is [`ProcessConfig`] (`config/joints.toml`).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use vservo_can::{CanError, CanTransport, SocketCanTransport};
+use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_messages::{
     BusStatistics, Inlet, JointSetpoint, JointState, JointStreamState, LatencyStatistics,
     MessageError, Outlet, Services, Shutdown, Stamp, open_node,
 };
+use vservo_runtime::{ConfigFileError, apply_realtime};
 
 use crate::MAX_JOINTS;
 use crate::clock::MonotonicClock;
 use crate::config::{ConfigError, JointsConfig};
 use crate::driver::{JointDriver, JointStates, SetPoint, StreamState};
 use crate::master::{BringUpError, Master};
+pub use crate::process_config::ProcessConfig;
 
 /// Why the process cannot run.
 #[derive(Debug, thiserror::Error)]
 pub enum ProcessError {
+    /// The process file (`config/joints.toml`).
+    #[error(transparent)]
+    ConfigFile(#[from] ConfigFileError),
+    /// The joints file it names.
     #[error("{path}: {source}")]
     Config { path: PathBuf, source: ConfigError },
+    #[error("--namespace {namespace:?}: {problem}")]
+    Namespace { namespace: String, problem: String },
     #[error("CAN interface {interface:?}: {source}")]
     Open { interface: String, source: CanError },
     #[error("bringing up the drives on {interface:?}: {source}")]
@@ -34,17 +43,6 @@ pub enum ProcessError {
     Bus(#[from] CanError),
     #[error(transparent)]
     Messages(#[from] MessageError),
-}
-
-/// What the process needs besides the joints configuration.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ProcessSettings {
-    /// The joints configuration (`config/joints/*.toml`).
-    pub joints: PathBuf,
-    /// SocketCAN interface (`can0` on the cell, `vcan0` in tests).
-    pub interface: String,
-    /// iceoryx2 service namespace (see docs/messages.md).
-    pub namespace: String,
 }
 
 /// Counters of one run, printed by the binary at exit.
@@ -67,14 +65,6 @@ impl std::fmt::Display for RunStats {
             self.cycles, self.received, self.superseded, self.stop_cycles
         )
     }
-}
-
-/// Loads the joints configuration, naming the file in every error.
-pub fn load_config(path: &Path) -> Result<JointsConfig, ProcessError> {
-    JointsConfig::load(path).map_err(|source| ProcessError::Config {
-        path: path.to_owned(),
-        source,
-    })
 }
 
 /// Capture → CAN-write latencies of the last [`WINDOW`] set points, for p50/p99 without
@@ -259,32 +249,32 @@ pub fn run_driver<T: CanTransport>(
     }
 }
 
-/// The whole process: services, bring-up on `settings.interface`, the cycle loop.
-pub fn run(settings: &ProcessSettings, shutdown: &Shutdown) -> Result<RunStats, ProcessError> {
-    let config = load_config(&settings.joints)?;
-    let (node, cleaned) = open_node("vservo-joints")?;
+/// The whole process: services, bring-up on `config.interface` (SocketCAN or `user:<name>`),
+/// real-time options, the cycle loop.
+pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, ProcessError> {
+    let (node, cleaned) = open_node(&config.node_name)?;
     if cleaned > 0 {
         tracing::info!("removed the resources of {cleaned} dead nodes");
     }
-    let services = Services::new(&node, &settings.namespace);
+    let services = Services::new(&node, &config.namespace);
     let set_points = services.joint_setpoints()?.inlet()?;
     let states_out = services.joint_states()?.outlet()?;
-    let open = || {
-        SocketCanTransport::open(&settings.interface).map_err(|source| ProcessError::Open {
-            interface: settings.interface.clone(),
-            source,
-        })
-    };
-    let bus = open()?;
-    let master = Master::bring_up(config, bus, Box::new(MonotonicClock)).map_err(|source| {
-        ProcessError::BringUp {
-            interface: settings.interface.clone(),
-            source,
-        }
+    let bus = open_transport(&config.interface).map_err(|source| ProcessError::Open {
+        interface: config.interface.clone(),
+        source,
     })?;
+    // On the thread that runs the cycle, before bring-up so it is real-time as well.
+    apply_realtime(&config.realtime);
+    let master = Master::bring_up(config.joints.clone(), bus, Box::new(MonotonicClock)).map_err(
+        |source| ProcessError::BringUp {
+            interface: config.interface.clone(),
+            source,
+        },
+    )?;
     tracing::info!(
         joints = master.joints(),
-        interface = settings.interface,
+        interface = config.interface,
+        namespace = config.namespace,
         "drives operational"
     );
     let mut driver = JointDriver::new(master);
@@ -311,8 +301,9 @@ mod tests {
     }
 
     #[test]
-    fn a_bad_joints_file_is_named_in_the_error() {
-        let error = load_config(Path::new("/nonexistent/joints.toml")).unwrap_err();
+    fn a_missing_process_file_is_named_in_the_error() {
+        let path = std::path::Path::new("/nonexistent/joints.toml");
+        let error = ProcessConfig::load(path).unwrap_err();
         assert!(error.to_string().contains("/nonexistent/joints.toml"));
     }
 }

@@ -1,44 +1,45 @@
-//! The joint-driver process: brings the drives of a joints configuration up on a SocketCAN
-//! interface and runs the bus cycle, taking set points from and publishing joint states on
-//! iceoryx2, until SIGTERM/SIGINT (then a controlled stop, exit 0).
+//! The joint-driver process: brings the drives of a joints configuration up on a CAN bus
+//! (SocketCAN or the user-space bus) and runs the bus cycle, taking set points from and
+//! publishing joint states on iceoryx2, until SIGTERM/SIGINT (then a controlled stop,
+//! exit 0).
 //!
-//!   vservo-joints --joints config/joints/crs-a465.toml --interface can0
+//!   vservo-joints --config config/joints.toml [--namespace NS]
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
-use vservo_joints::process::{ProcessSettings, run};
-use vservo_messages::{DEFAULT_NAMESPACE, Shutdown};
+use vservo_joints::process::{ProcessConfig, RunStats, run};
+use vservo_messages::Shutdown;
 use vservo_runtime::shell::{error_chain, init_logging};
 
 #[derive(Parser)]
 #[command(version, about = "Drive the joints over CANopen (vservo joint driver)")]
 struct Args {
-    /// The joints configuration (see docs/joints.md).
-    #[arg(long, default_value = "config/joints/crs-a465.toml")]
-    joints: PathBuf,
-    /// SocketCAN interface of the drives.
-    #[arg(long, default_value = "can0")]
-    interface: String,
-    /// iceoryx2 service namespace (see docs/messages.md).
-    #[arg(long, default_value = DEFAULT_NAMESPACE)]
-    namespace: String,
+    /// The process configuration (see docs/joints.md).
+    #[arg(long, default_value = "config/joints.toml")]
+    config: PathBuf,
+    /// iceoryx2 service namespace, overriding `[service] namespace`.
+    #[arg(long)]
+    namespace: Option<String>,
+}
+
+fn start(args: &Args) -> Result<RunStats, String> {
+    let mut config = ProcessConfig::load(&args.config).map_err(|error| error_chain(&error))?;
+    if let Some(namespace) = &args.namespace {
+        config
+            .override_namespace(namespace)
+            .map_err(|error| error_chain(&error))?;
+    }
+    // Before anything else, so a signal during bring-up is a clean shutdown too.
+    let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
+    run(&config, &shutdown).map_err(|error| error_chain(&error))
 }
 
 fn main() -> ExitCode {
     init_logging();
     let args = Args::parse();
-    let settings = ProcessSettings {
-        joints: args.joints,
-        interface: args.interface,
-        namespace: args.namespace,
-    };
-    // Before anything else, so a signal during bring-up is a clean shutdown too.
-    let result = Shutdown::install()
-        .map_err(|error| error_chain(&error))
-        .and_then(|shutdown| run(&settings, &shutdown).map_err(|error| error_chain(&error)));
-    match result {
+    match start(&args) {
         Ok(stats) => {
             println!("vservo-joints: {stats}");
             ExitCode::SUCCESS

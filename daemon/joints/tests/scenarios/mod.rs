@@ -481,7 +481,13 @@ pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'stati
     let (cell, mut driver) = bring_up(config, open);
     let n = cell.config.joints.len();
     let start = driver.states().commanded;
-    let increment = |joint: usize| if joint.is_multiple_of(2) { 0.002 } else { -0.0015 };
+    let increment = |joint: usize| {
+        if joint.is_multiple_of(2) {
+            0.002
+        } else {
+            -0.0015
+        }
+    };
     let set_points = 80u64;
     let capture_time_ns = driver.now_ns();
     for sequence in 1..=set_points {

@@ -1,9 +1,10 @@
-//! The simulated amplifiers of a joints configuration on a SocketCAN interface (vcan0 in
-//! tests), one CiA 402 slave per joint, so that the master (`vservo-joints`) and the drives
-//! run as separate processes. Each joint powers on at the middle of its position limits.
+//! The simulated amplifiers of a joints configuration on a CAN bus — a SocketCAN interface
+//! (vcan0) or the shared-memory user-space bus (`user:<name>`) — one CiA 402 slave per joint,
+//! so that the master (`vservo-joints`) and the drives run as separate processes. Each joint powers on at the middle of its position limits.
 //! Runs until SIGTERM/SIGINT, then prints each drive's final position in rad.
 //!
 //!   vservo-sim-drives --joints config/joints/crs-a465.toml --interface vcan0
+//!   vservo-sim-drives --joints config/joints/crs-a465.toml --interface user:cell
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,7 +13,7 @@ use std::sync::Arc;
 use clap::Parser;
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
-use vservo_can::SocketCanTransport;
+use vservo_can::open_transport;
 use vservo_joints::clock::MonotonicClock;
 use vservo_joints::config::JointsConfig;
 use vservo_math::robot::JointLag;
@@ -24,7 +25,7 @@ struct Args {
     /// The joints configuration whose drives to simulate (see docs/joints.md).
     #[arg(long, default_value = "config/joints/crs-a465.toml")]
     joints: PathBuf,
-    /// SocketCAN interface.
+    /// SocketCAN interface (`vcan0`) or user-space bus (`user:<name>`).
     #[arg(long, default_value = "vcan0")]
     interface: String,
     /// Time constant of each drive's first-order servo lag (s).
@@ -56,7 +57,7 @@ fn run(args: &Args) -> Result<(), String> {
         .map(|joint| 0.5 * (joint.lower + joint.upper))
         .collect();
     let drives = SimulatedJoints::spawn(&config, &initial, servo, Arc::new(MonotonicClock), || {
-        SocketCanTransport::open(&args.interface)
+        open_transport(&args.interface)
     })
     .map_err(|error| format!("CAN interface {:?}: {error}", args.interface))?;
     println!(
