@@ -52,6 +52,7 @@ on_vcan! {
     joints_bring_up_reports_refusals_on_vcan => bring_up_reports_refusals("crs-a255.toml");
     joints_drives_stop_without_master_on_vcan => drives_stop_when_the_master_falls_silent("crs-a465.toml");
     joints_quick_stop_by_controlword_on_vcan => quick_stop_by_controlword("crs-a255.toml");
+    joints_apply_increments_in_full_on_vcan => a_stream_of_increments_is_applied_in_full("crs-a465.toml");
 }
 
 /// One line of `candump -L`: "(seconds.micros) iface ID#DATA".

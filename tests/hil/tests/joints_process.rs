@@ -39,8 +39,9 @@ fn binary(name: &str) -> PathBuf {
     path
 }
 
-/// crs-a255.toml with time-outs that survive TCG stalls: a wide TPDO window, long heartbeat
-/// consumer times and a stale limit of 300 ms, stop 1 s later.
+/// crs-a255.toml with time-outs that survive TCG stalls (a wide TPDO window, long heartbeat
+/// consumer times and a stale limit of 300 ms, stop 1 s later), and the process file of
+/// `vservo-joints` naming it.
 fn write_config(directory: &Path) -> PathBuf {
     let original = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/joints/crs-a255.toml");
     let text = std::fs::read_to_string(&original).unwrap();
@@ -61,8 +62,18 @@ fn write_config(directory: &Path) -> PathBuf {
         assert!(replaced.contains(from), "{original:?} has no `{from}`");
         replaced = replaced.replace(from, &to);
     }
+    std::fs::write(directory.join("a255.toml"), replaced).unwrap();
+    // The process file: the joints file relative to it, the bus, a namespace the test's
+    // --namespace overrides.
     let path = directory.join("joints.toml");
-    std::fs::write(&path, replaced).unwrap();
+    std::fs::write(
+        &path,
+        format!(
+            "joints = \"a255.toml\"\n[service]\nnamespace = \"overridden\"\n\
+             [bus]\ninterface = \"{BUS_A}\"\n"
+        ),
+    )
+    .unwrap();
     path
 }
 
@@ -124,7 +135,7 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
 
     let mut drives = Command::new(binary("vservo-sim-drives"))
         .arg("--joints")
-        .arg(&config)
+        .arg(directory.join("a255.toml"))
         .args(["--interface", BUS_A])
         .stdout(Stdio::piped())
         .spawn()
@@ -135,9 +146,9 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
         .unwrap();
     assert!(ready.contains("5 drives on"), "{ready:?}");
     let joints = Command::new(binary("vservo-joints"))
-        .arg("--joints")
+        .arg("--config")
         .arg(&config)
-        .args(["--interface", BUS_A, "--namespace", &namespace])
+        .args(["--namespace", &namespace])
         .stdout(Stdio::piped())
         .spawn()
         .expect("start vservo-joints");
@@ -240,9 +251,8 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
         "{after:?}"
     );
 
-    // Let the servo lag settle. The driver adds each increment to the *commanded* position,
-    // which the acceleration limiter lets trail the goal while set points arrive every
-    // cycle, so the joints move by at most the sum of the increments (measured: 80 % of it).
+    // Let the servo lag settle. The driver integrates the increments into its goal and the
+    // command reaches it well within the stale limit, so the joints move by their full sum.
     let settled = received.len() + 30;
     while received.len() < settled {
         next(&mut received);
@@ -252,7 +262,7 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
         let moved = at_stop.positions[joint] - initial[joint];
         let expected = SET_POINTS as f64 * INCREMENT_RAD;
         assert!(
-            moved > 0.5 * expected && moved < expected + 1e-3,
+            (moved - expected).abs() < 1e-3,
             "joint {joint} moved {moved} rad, increments sum to {expected}"
         );
         assert_eq!(at_stop.fault_bits[joint], 0);
