@@ -92,12 +92,15 @@ fn frames_cross_to_another_process_and_back_in_order() {
     let mut listener = ShmBusMember::open(&name).unwrap();
     let child = echo(&name);
     let patience = Duration::from_secs(10);
+    let paced = std::time::Instant::now();
     for i in 0..200u16 {
         let sent = frame(0x100, &i.to_le_bytes());
         parent.send(&sent).unwrap();
         let reply = parent.receive(patience).unwrap();
         assert_eq!(reply, Some(frame(0x101, &i.to_le_bytes())), "reply {i}");
     }
+    // Not an assertion: printed for docs/joints.md (run with --nocapture).
+    eprintln!("paced round trip: {:?} mean", paced.elapsed() / 200);
     let burst = 1500u16; // the listener reads last: all must fit the ring
     for i in 0..burst {
         parent.send(&frame(0x200, &i.to_le_bytes())).unwrap();
