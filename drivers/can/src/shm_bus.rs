@@ -319,7 +319,8 @@ impl ShmBusMember {
         self.skipped
     }
 
-    /// Members currently registered (live processes' entries), for diagnostics and tests.
+    /// Members registered in the header (entries of dead processes count until the next
+    /// join or leave purges them), for diagnostics and tests.
     pub fn members(&self) -> usize {
         self.mapping
             .header()
