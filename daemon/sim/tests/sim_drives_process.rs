@@ -15,19 +15,31 @@ use vservo_joints::config::JointsConfig;
 use vservo_joints::driver::{JointDriver, SetPoint, StreamState};
 use vservo_joints::master::Master;
 
+/// Kills the drives if the test fails half-way, so no orphan keeps the bus file.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 #[test]
 fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
     let bus = format!("sim-drives-{}", std::process::id());
     let joints = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/joints/crs-a255.toml");
     let config = JointsConfig::load(&joints).unwrap();
-    let mut drives = Command::new(env!("CARGO_BIN_EXE_vservo-sim-drives"))
-        .arg("--joints")
-        .arg(&joints)
-        .args(["--interface", &format!("user:{bus}")])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start vservo-sim-drives");
-    let mut stdout = BufReader::new(drives.stdout.take().unwrap());
+    let mut drives = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_vservo-sim-drives"))
+            .arg("--joints")
+            .arg(&joints)
+            .args(["--interface", &format!("user:{bus}")])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start vservo-sim-drives"),
+    );
+    let mut stdout = BufReader::new(drives.0.stdout.take().unwrap());
     let mut ready = String::new();
     stdout.read_line(&mut ready).unwrap();
     assert!(ready.contains("5 drives on user:"), "{ready:?}");
@@ -73,8 +85,8 @@ fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
     drop(driver);
 
     // SAFETY: kill(2) on the child this test started.
-    unsafe { libc::kill(drives.id() as i32, libc::SIGTERM) };
-    let status = drives.wait().unwrap();
+    unsafe { libc::kill(drives.0.id() as i32, libc::SIGTERM) };
+    let status = drives.0.wait().unwrap();
     let mut report = String::new();
     std::io::Read::read_to_string(&mut stdout, &mut report).unwrap();
     assert!(status.success(), "{status:?} {report}");
