@@ -1,8 +1,10 @@
-//! `vservo`: the operator-facing entry point.
+//! `vservo`: the operator-facing entry point: `vservo sim` (one-process simulation) and
+//! `vservo up` (start and supervise the processes of a cell, daemon/launcher).
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use vservo_launcher::{LaunchError, LauncherConfig, Plan, StopFlag, UpOptions, start};
 use vservo_math::servo::LawKind;
 use vservo_sim::output::write_outputs;
 use vservo_sim::runner::{Summary, run};
@@ -33,6 +35,19 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Start the processes listed in vservo.toml in order, supervise them until SIGTERM or
+    /// Ctrl-C, then stop them in reverse order (see docs/operation.md).
+    Up {
+        /// The launcher configuration.
+        #[arg(long, default_value = "config/vservo.toml")]
+        config: PathBuf,
+        /// Also start the simulated cell (the `sim_only` processes) and use `sim_config` files.
+        #[arg(long)]
+        sim: bool,
+        /// iceoryx2 namespace for every process (overrides the file's `namespace`).
+        #[arg(long)]
+        namespace: Option<String>,
+    },
 }
 
 fn parse_law(s: &str) -> Result<LawKind, String> {
@@ -49,7 +64,55 @@ fn main() -> ExitCode {
                 ExitCode::FAILURE
             }
         },
+        Command::Up {
+            config,
+            sim,
+            namespace,
+        } => {
+            vservo_runtime::shell::init_logging();
+            match up(
+                &config,
+                UpOptions {
+                    sim,
+                    namespace,
+                    bin_dir: None,
+                },
+            ) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("vservo up: {}", vservo_runtime::shell::error_chain(&e));
+                    ExitCode::FAILURE
+                }
+            }
+        }
     }
+}
+
+/// Runs the stack until SIGTERM/SIGINT (exit 0) or until it fails (the error names the
+/// process). A signal during start-up is a clean stop too.
+fn up(config: &std::path::Path, options: UpOptions) -> Result<(), LaunchError> {
+    // First, so that a signal at any later point stops whatever was started.
+    let stop = StopFlag::on_signals()?;
+    let config = LauncherConfig::load(config)?;
+    let plan = Plan::new(&config, &options)?;
+    let report = match start(plan, stop) {
+        Ok(stack) => stack.wait()?,
+        Err(LaunchError::StopRequested) => {
+            tracing::info!("stopped during start-up");
+            return Ok(());
+        }
+        Err(error) => return Err(error),
+    };
+    for child in &report.stopped {
+        tracing::info!(
+            process = %child.name,
+            how = ?child.how,
+            status = child.status.as_deref().unwrap_or("-"),
+            restarts = child.restarts,
+            "stopped"
+        );
+    }
+    Ok(())
 }
 
 fn sim(
