@@ -28,6 +28,8 @@ fn starts_in_order_waiting_for_readiness_and_stops_in_reverse_order() {
         ],
     );
     let stack = start(plan, StopFlag::new()).expect("stack starts");
+    // `c` is ready once its service exists; its "publish" line follows its publisher.
+    assert!(eventually(Duration::from_secs(2), || bench.events().len() == 5));
     assert_eq!(
         bench.event_names(),
         ["start a", "publish a", "start b", "start c", "publish c"],
@@ -36,6 +38,19 @@ fn starts_in_order_waiting_for_readiness_and_stops_in_reverse_order() {
     let pids: Vec<u32> = stack.pids().into_iter().map(|(_, pid)| pid).collect();
     assert_eq!(pids, bench.pids());
     assert!(!bench.services_left().is_empty());
+    assert!(eventually(Duration::from_secs(2), || bench
+        .events()
+        .iter()
+        .filter(|e| e.what == "publish")
+        .count()
+        == 2));
+    let shm_ids = bench.shm_ids();
+    assert_eq!(shm_ids.len(), 4, "two services, two publishers");
+    assert_eq!(
+        Bench::shm_files(&shm_ids).len(),
+        4,
+        "their files in /dev/shm"
+    );
 
     let report = stack.stop().expect("a requested stop is a clean stop");
     let order: Vec<&str> = report.stopped.iter().map(|c| c.name.as_str()).collect();
@@ -59,6 +74,11 @@ fn starts_in_order_waiting_for_readiness_and_stops_in_reverse_order() {
         "no service of the namespace left"
     );
     assert_eq!(bench.nodes_of(&pids), 0, "no node of a child left");
+    assert_eq!(
+        Bench::shm_files(&shm_ids),
+        Vec::<String>::new(),
+        "nothing left in /dev/shm"
+    );
 }
 
 #[test]
@@ -70,7 +90,7 @@ fn readiness_time_out_names_the_process_and_stops_the_others() {
     let plan = plan(
         &bench,
         &[
-            bench.entry("a", "restart = \"never\"\nready_after_s = 0.0"),
+            bench.entry("a", "restart = \"never\"\nready_after_s = 0.2"),
             bench.entry(
                 "slow",
                 "restart = \"on-failure\"\nready_service = \"slow/out\"\nready_timeout_s = 0.3",
@@ -307,6 +327,17 @@ fn a_sigkilled_child_is_restarted_and_its_shared_memory_removed() {
     );
     let stack = start(plan, StopFlag::new()).expect("stack starts");
     let first = stack.pids()[0].1;
+    // Ready means the service exists with the camera's node; its publisher (and the port id
+    // in the events file) follows a moment later.
+    assert!(
+        eventually(Duration::from_secs(2), || Bench::shm_files(
+            &bench.shm_ids()
+        )
+        .len()
+            == 2),
+        "dynamic config and data segment in /dev/shm"
+    );
+    let shm_ids = bench.shm_ids();
     // SAFETY: kill has no memory-safety preconditions.
     unsafe {
         libc::kill(i32::try_from(first).expect("pid"), libc::SIGKILL);
@@ -319,9 +350,24 @@ fn a_sigkilled_child_is_restarted_and_its_shared_memory_removed() {
         eventually(Duration::from_secs(2), || bench.nodes_of(&[first]) == 0),
         "the dead node of the killed camera is removed"
     );
+    // The killed camera's data segment and service went with its dead node (the restarted
+    // camera created the service anew, under a new id).
+    let left = |ids: &[u128]| Bench::shm_files(ids).len();
+    assert!(
+        eventually(Duration::from_secs(2), || left(&shm_ids) == 0),
+        "{:?} of {shm_ids:?}; now {:?}",
+        Bench::shm_files(&shm_ids),
+        bench.shm_ids()
+    );
+    let shm_ids = [shm_ids, bench.shm_ids()].concat();
     stack.stop().expect("clean stop");
     assert_eq!(bench.services_left(), Vec::<String>::new());
     assert_eq!(bench.nodes_of(&bench.pids()), 0);
+    assert_eq!(
+        Bench::shm_files(&shm_ids),
+        Vec::<String>::new(),
+        "nothing left in /dev/shm"
+    );
 }
 
 #[test]
@@ -332,14 +378,14 @@ fn a_stop_during_start_up_stops_what_was_started() {
     let plan = plan(
         &bench,
         &[
-            bench.entry("a", "restart = \"never\"\nready_after_s = 0.0"),
+            bench.entry("a", "restart = \"never\"\nready_after_s = 0.2"),
             bench.entry("slow", "restart = \"never\"\nready_service = \"slow/out\""),
         ],
     );
     let stop = StopFlag::new();
     let stopper = stop.clone();
     let trigger = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_millis(200));
+        std::thread::sleep(Duration::from_millis(500));
         stopper.request();
     });
     assert!(matches!(start(plan, stop), Err(LaunchError::StopRequested)));

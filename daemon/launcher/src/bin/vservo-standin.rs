@@ -5,7 +5,7 @@
 //!
 //! ```toml
 //! name = "camera"
-//! events = "/tmp/test/events.log"  # lines "start|publish|stop|exit camera <pid> <µs since 1970>"
+//! events = "/tmp/test/events.log"  # lines "start|publish|stop|exit camera <pid> <µs since 1970> [publisher port id]"
 //! publish = "camera/frames"         # optional, below the namespace
 //! publish_after_s = 0.1             # delay before publishing
 //! exit_after_s = 0.2                # optional: exit by itself after this long ...
@@ -43,7 +43,8 @@ struct Behaviour {
     ignore_sigterm: bool,
 }
 
-fn append_event(path: &Path, line: &str) {
+/// Appends `line`, the time in µs since 1970 and `extra` (the publisher's port id).
+fn append_event(path: &Path, line: &str, extra: Option<u128>) {
     if let Ok(mut file) = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -53,7 +54,9 @@ fn append_event(path: &Path, line: &str) {
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default();
         // One write: appends of concurrent stand-ins must not interleave.
-        let _ = file.write_all(format!("{line} {}\n", since_epoch.as_micros()).as_bytes());
+        let extra = extra.map_or(String::new(), |value| format!(" {value}"));
+        let text = format!("{line} {}{extra}\n", since_epoch.as_micros());
+        let _ = file.write_all(text.as_bytes());
     }
 }
 
@@ -99,7 +102,7 @@ fn main() -> ExitCode {
     let name = &behaviour.name;
     let pid = std::process::id();
     let starts = previous_starts(&behaviour.events, name);
-    append_event(&behaviour.events, &format!("start {name} {pid}"));
+    append_event(&behaviour.events, &format!("start {name} {pid}"), None);
     println!("{name} running in {namespace}");
     eprintln!("{name} says hello on stderr");
 
@@ -110,12 +113,12 @@ fn main() -> ExitCode {
     let mut published = None;
     loop {
         if stop.load(Ordering::SeqCst) {
-            append_event(&behaviour.events, &format!("stop {name} {pid}"));
+            append_event(&behaviour.events, &format!("stop {name} {pid}"), None);
             return ExitCode::SUCCESS;
         }
         let elapsed = started.elapsed().as_secs_f64();
         if exits.is_some_and(|after| elapsed >= after) {
-            append_event(&behaviour.events, &format!("exit {name} {pid}"));
+            append_event(&behaviour.events, &format!("exit {name} {pid}"), None);
             return ExitCode::from(behaviour.exit_code);
         }
         if published.is_none()
@@ -124,7 +127,11 @@ fn main() -> ExitCode {
         {
             match publish(name, &format!("{namespace}/{service}")) {
                 Ok(ports) => {
-                    append_event(&behaviour.events, &format!("publish {name} {pid}"));
+                    append_event(
+                        &behaviour.events,
+                        &format!("publish {name} {pid}"),
+                        Some(ports.1.id().value()),
+                    );
                     published = Some(ports);
                 }
                 Err(error) => {

@@ -27,6 +27,8 @@ pub struct Event {
     pub pid: u32,
     /// Wall-clock time of the event, µs since 1970.
     pub micros: u128,
+    /// `publish`: the publisher's port id (names its data segment in /dev/shm).
+    pub port: Option<u128>,
 }
 
 impl Bench {
@@ -84,6 +86,7 @@ impl Bench {
                     name: parts.next().unwrap_or_default().to_owned(),
                     pid: parts.next().and_then(|p| p.parse().ok()).unwrap_or(0),
                     micros: parts.next().and_then(|t| t.parse().ok()).unwrap_or(0),
+                    port: parts.next().and_then(|p| p.parse().ok()),
                 }
             })
             .collect()
@@ -121,6 +124,43 @@ impl Bench {
         )
         .expect("list iceoryx2 services");
         left
+    }
+
+    /// The ids that name this namespace's files in /dev/shm: each service's unique id (its
+    /// dynamic config `iox2_…_<id>.dynamic`) and each stand-in publisher's port id (its data
+    /// segment `iox2_…_<id>.data`). Collect while the stack runs.
+    pub fn shm_ids(&self) -> Vec<u128> {
+        let prefix = format!("{}/", self.namespace);
+        let mut ids: Vec<u128> = self.events().iter().filter_map(|e| e.port).collect();
+        <ipc::Service as vservo_messages::iceoryx2::service::Service>::list(
+            Config::global_config(),
+            |service| {
+                if service
+                    .static_details
+                    .name()
+                    .to_string()
+                    .starts_with(&prefix)
+                {
+                    ids.push(service.static_details.unique_service_id().value());
+                }
+                CallbackProgression::Continue
+            },
+        )
+        .expect("list iceoryx2 services");
+        ids
+    }
+
+    /// Files in /dev/shm named after one of `ids`.
+    pub fn shm_files(ids: &[u128]) -> Vec<String> {
+        std::fs::read_dir("/dev/shm")
+            .expect("read /dev/shm")
+            .filter_map(|entry| entry.ok()?.file_name().into_string().ok())
+            .filter(|file| {
+                file.rsplit_once('_')
+                    .and_then(|(_, tail)| tail.split('.').next()?.parse::<u128>().ok())
+                    .is_some_and(|id| ids.contains(&id))
+            })
+            .collect()
     }
 
     /// iceoryx2 nodes (alive or dead) that belong to one of `pids`.

@@ -1,0 +1,238 @@
+//! `vservo up` as an operator runs it, with shell-script stand-ins for the processes: exit
+//! codes, the `[name]` prefix, stop order on SIGTERM, no child left after SIGKILL of the
+//! launcher, a `never` process's death, a missing binary.
+
+use std::io::Read;
+use std::os::unix::fs::PermissionsExt;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Records start and stop in events.log next to its `--config` file (named `<name>.conf`);
+/// `crash` in that file: exit 7 after 0.3 s.
+const STANDIN: &str = r#"#!/bin/sh
+name=$(basename "$2" .conf)
+events="$(dirname "$2")/events.log"
+echo "start $name $$" >> "$events"
+trap 'echo "stop $name $$" >> "$events"; exit 0' TERM
+echo "$name up in $4"
+echo "$name on stderr" >&2
+if grep -q crash "$2"; then sleep 0.3; exit 7; fi
+while :; do sleep 0.05; done
+"#;
+
+struct Bench {
+    dir: PathBuf,
+    namespace: String,
+}
+
+impl Bench {
+    /// A folder with the stand-in script, one `.conf` per process and vservo.toml.
+    fn new(tag: &str, processes: &[(&str, &str, &str)]) -> Self {
+        let namespace = format!("vservo-up-{tag}-{}", std::process::id());
+        let dir = std::env::temp_dir().join(&namespace);
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("bench folder");
+        let script = dir.join("standin.sh");
+        std::fs::write(&script, STANDIN).expect("script");
+        std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+        let mut toml = format!("namespace = \"{namespace}\"\n");
+        for (name, restart, mode) in processes {
+            std::fs::write(dir.join(format!("{name}.conf")), mode).expect("conf");
+            toml.push_str(&format!(
+                "\n[[process]]\nname = \"{name}\"\nbinary = \"./standin.sh\"\n\
+                 config = \"{name}.conf\"\nrestart = \"{restart}\"\nready_after_s = 0.1\n"
+            ));
+        }
+        std::fs::write(dir.join("vservo.toml"), toml).expect("vservo.toml");
+        Self { dir, namespace }
+    }
+
+    fn up(&self) -> Child {
+        Command::new(env!("CARGO_BIN_EXE_vservo"))
+            .arg("up")
+            .arg("--config")
+            .arg(self.dir.join("vservo.toml"))
+            .arg("--namespace")
+            .arg(&self.namespace)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("vservo up starts")
+    }
+
+    fn events(&self) -> Vec<String> {
+        std::fs::read_to_string(self.dir.join("events.log"))
+            .unwrap_or_default()
+            .lines()
+            .map(str::to_owned)
+            .collect()
+    }
+
+    fn pids(&self) -> Vec<u32> {
+        self.events()
+            .iter()
+            .filter(|e| e.starts_with("start "))
+            .filter_map(|e| e.rsplit(' ').next()?.parse().ok())
+            .collect()
+    }
+
+    fn wait_for_starts(&self, count: usize) {
+        assert!(
+            eventually(Duration::from_secs(10), || self.pids().len() >= count),
+            "{:?}",
+            self.events()
+        );
+    }
+}
+
+impl Drop for Bench {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn eventually(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if condition() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    condition()
+}
+
+/// A live process (zombies count as dead).
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rsplit_once(')')
+            .and_then(|(_, rest)| rest.trim_start().chars().next())
+            .is_some_and(|state| state != 'Z' && state != 'X')
+    })
+}
+
+fn signal(child: &Child, signal: i32) {
+    // SAFETY: kill has no memory-safety preconditions.
+    unsafe {
+        libc::kill(i32::try_from(child.id()).expect("pid"), signal);
+    }
+}
+
+/// Waits for `child` and returns (exit code, stdout, stderr).
+fn finish(mut child: Child) -> (Option<i32>, String, String) {
+    let mut stdout = String::new();
+    let mut stderr = String::new();
+    let status = child.wait().expect("wait");
+    if let Some(mut out) = child.stdout.take() {
+        out.read_to_string(&mut stdout).expect("stdout");
+    }
+    if let Some(mut err) = child.stderr.take() {
+        err.read_to_string(&mut stderr).expect("stderr");
+    }
+    (status.code(), stdout, stderr)
+}
+
+#[test]
+fn sigterm_stops_every_process_in_reverse_order_and_exits_0() {
+    let bench = Bench::new(
+        "sigterm",
+        &[
+            ("cell", "never", ""),
+            ("joints", "never", ""),
+            ("camera", "on-failure", ""),
+        ],
+    );
+    let up = bench.up();
+    bench.wait_for_starts(3);
+    std::thread::sleep(Duration::from_millis(200));
+    signal(&up, libc::SIGTERM);
+    let (code, stdout, stderr) = finish(up);
+    assert_eq!(code, Some(0), "{stderr}");
+    for name in ["cell", "joints", "camera"] {
+        assert!(
+            stdout.contains(&format!("[{name}] {name} up in {}", bench.namespace)),
+            "{stdout}"
+        );
+        assert!(
+            stderr.contains(&format!("[{name}] {name} on stderr")),
+            "{stderr}"
+        );
+    }
+    let stops: Vec<String> = bench
+        .events()
+        .into_iter()
+        .filter(|e| e.starts_with("stop "))
+        .map(|e| e.split(' ').nth(1).unwrap_or_default().to_owned())
+        .collect();
+    assert_eq!(stops, ["camera", "joints", "cell"]);
+    assert!(bench.pids().iter().all(|&pid| !alive(pid)));
+}
+
+#[test]
+fn sigkill_of_the_launcher_leaves_no_child_alive() {
+    let bench = Bench::new(
+        "sigkill",
+        &[("joints", "never", ""), ("camera", "on-failure", "")],
+    );
+    let up = bench.up();
+    bench.wait_for_starts(2);
+    let pids = bench.pids();
+    assert!(pids.iter().all(|&pid| alive(pid)));
+    signal(&up, libc::SIGKILL);
+    let (code, _, _) = finish(up);
+    assert_eq!(code, None, "killed by a signal");
+    assert!(
+        eventually(Duration::from_secs(3), || pids
+            .iter()
+            .all(|&pid| !alive(pid))),
+        "children still alive after the launcher was killed: {pids:?}"
+    );
+    // PR_SET_PDEATHSIG delivered SIGTERM: each stand-in ran its stop handler.
+    assert_eq!(
+        bench
+            .events()
+            .iter()
+            .filter(|e| e.starts_with("stop "))
+            .count(),
+        2,
+        "{:?}",
+        bench.events()
+    );
+}
+
+#[test]
+fn the_death_of_a_never_process_exits_non_zero_naming_it() {
+    let bench = Bench::new(
+        "never",
+        &[("joints", "never", "crash"), ("camera", "on-failure", "")],
+    );
+    let up = bench.up();
+    let (code, _, stderr) = finish(up);
+    assert_eq!(code, Some(1));
+    assert!(
+        stderr.contains("vservo up: `joints` died (exit 7)"),
+        "{stderr}"
+    );
+    assert!(bench.events().iter().any(|e| e.starts_with("stop camera")));
+    assert!(bench.pids().iter().all(|&pid| !alive(pid)));
+}
+
+#[test]
+fn a_missing_binary_is_one_line_naming_it_and_starts_nothing() {
+    let bench = Bench::new("missing", &[("joints", "never", "")]);
+    let toml = bench.dir.join("vservo.toml");
+    let text = std::fs::read_to_string(&toml).expect("read").replace(
+        "binary = \"./standin.sh\"",
+        "binary = \"vservo-no-such-joints\"",
+    );
+    std::fs::write(&toml, text).expect("write");
+    let (code, _, stderr) = finish(bench.up());
+    assert_eq!(code, Some(1));
+    let last = stderr.lines().last().unwrap_or_default();
+    assert!(
+        last.starts_with("vservo up: process `joints`: binary `vservo-no-such-joints` not found"),
+        "{stderr}"
+    );
+    assert!(bench.events().is_empty());
+}
