@@ -59,12 +59,14 @@ struct Status {
 }
 
 /// A started stack, supervised by its own thread until [`stop`](Self::stop) or until it
-/// ends by itself ([`wait`](Self::wait)).
+/// ends by itself ([`wait`](Self::wait)). Dropping it stops it too (so an early `?` in a
+/// demo never leaves the processes running).
 #[derive(Debug)]
 pub struct Stack {
     stop: StopFlag,
     status: Arc<Mutex<Status>>,
-    supervisor: JoinHandle<Result<StopReport, LaunchError>>,
+    /// `None` only once [`wait`](Self::wait) has taken it.
+    supervisor: Option<JoinHandle<Result<StopReport, LaunchError>>>,
 }
 
 /// Starts `plan` in order and returns once every process is ready. On any failure (or a
@@ -91,7 +93,7 @@ pub fn start(plan: Plan, stop: StopFlag) -> Result<Stack, LaunchError> {
         Ok(Ok(())) => Ok(Stack {
             stop,
             status,
-            supervisor,
+            supervisor: Some(supervisor),
         }),
         Ok(Err(error)) => {
             let _ = supervisor.join();
@@ -128,7 +130,9 @@ impl Stack {
 
     /// Whether the stack ended by itself (a `never` child died, a restart limit was hit).
     pub fn has_ended(&self) -> bool {
-        self.supervisor.is_finished()
+        self.supervisor
+            .as_ref()
+            .is_none_or(|supervisor| supervisor.is_finished())
     }
 
     /// The flag that stops this stack (hand it to whoever should be able to stop it).
@@ -144,10 +148,21 @@ impl Stack {
 
     /// Supervises until the stop flag is set (then `Ok`) or the stack ends by itself (the
     /// error names the child and why).
-    pub fn wait(self) -> Result<StopReport, LaunchError> {
+    pub fn wait(mut self) -> Result<StopReport, LaunchError> {
         self.supervisor
+            .take()
+            .ok_or(LaunchError::SupervisorPanicked)?
             .join()
             .map_err(|_| LaunchError::SupervisorPanicked)?
+    }
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        if let Some(supervisor) = self.supervisor.take() {
+            self.stop.request();
+            let _ = supervisor.join();
+        }
     }
 }
 

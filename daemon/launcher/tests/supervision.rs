@@ -416,3 +416,28 @@ fn a_missing_binary_is_an_error_naming_it_before_anything_starts() {
     );
     assert!(bench.events().is_empty(), "nothing started");
 }
+
+#[test]
+fn dropping_the_stack_stops_it() {
+    let bench = Bench::new("drop");
+    bench.standin("a", "");
+    bench.standin("b", "");
+    let plan = plan(
+        &bench,
+        &[
+            bench.entry("a", "restart = \"never\"\nready_after_s = 0.1"),
+            bench.entry("b", "restart = \"never\"\nready_after_s = 0.1"),
+        ],
+    );
+    let stack = start(plan, StopFlag::new()).expect("stack starts");
+    let pids: Vec<u32> = stack.pids().into_iter().map(|(_, pid)| pid).collect();
+    assert_eq!(pids.len(), 2);
+    drop(stack);
+    assert!(pids.iter().all(|&pid| !alive(pid)));
+    let stops: Vec<String> = bench
+        .event_names()
+        .into_iter()
+        .filter(|e| e.starts_with("stop"))
+        .collect();
+    assert_eq!(stops, ["stop b", "stop a"]);
+}

@@ -135,8 +135,17 @@ fn finish(mut child: Child) -> (Option<i32>, String, String) {
 
 #[test]
 fn sigterm_stops_every_process_in_reverse_order_and_exits_0() {
+    stops_every_process_in_reverse_order_on(libc::SIGTERM, "sigterm");
+}
+
+#[test]
+fn sigint_stops_every_process_in_reverse_order_and_exits_0() {
+    stops_every_process_in_reverse_order_on(libc::SIGINT, "sigint");
+}
+
+fn stops_every_process_in_reverse_order_on(stop_signal: i32, tag: &str) {
     let bench = Bench::new(
-        "sigterm",
+        tag,
         &[
             ("cell", "never", ""),
             ("joints", "never", ""),
@@ -146,7 +155,7 @@ fn sigterm_stops_every_process_in_reverse_order_and_exits_0() {
     let up = bench.up();
     bench.wait_for_starts(3);
     std::thread::sleep(Duration::from_millis(200));
-    signal(&up, libc::SIGTERM);
+    signal(&up, stop_signal);
     let (code, stdout, stderr) = finish(up);
     assert_eq!(code, Some(0), "{stderr}");
     for name in ["cell", "joints", "camera"] {
