@@ -441,3 +441,73 @@ fn dropping_the_stack_stops_it() {
         .collect();
     assert_eq!(stops, ["stop b", "stop a"]);
 }
+
+#[test]
+fn sim_selects_the_sim_only_processes_and_their_sim_config() {
+    let bench = Bench::new("sim-plan");
+    bench.standin("cell", "");
+    bench.standin("camera", "");
+    bench.standin("camera-sim", "");
+    let config = bench.config(&[
+        bench.entry(
+            "cell",
+            "sim_only = true\nrestart = \"never\"\nready_after_s = 0.0",
+        ),
+        bench.entry(
+            "camera",
+            "sim_config = \"camera-sim.toml\"\nrestart = \"on-failure\"\nready_after_s = 0.0",
+        ),
+    ]);
+    let real = Plan::new(&config, &UpOptions::default()).expect("plan");
+    let names: Vec<&str> = real.processes.iter().map(|p| p.name()).collect();
+    assert_eq!(names, ["camera"]);
+    assert_eq!(real.processes[0].config, bench.dir.join("camera.toml"));
+    assert_eq!(real.namespace, bench.namespace);
+
+    let sim = Plan::new(
+        &config,
+        &UpOptions {
+            sim: true,
+            namespace: Some("elsewhere".into()),
+            bin_dir: None,
+        },
+    )
+    .expect("plan");
+    let names: Vec<&str> = sim.processes.iter().map(|p| p.name()).collect();
+    assert_eq!(names, ["cell", "camera"]);
+    assert_eq!(sim.processes[1].config, bench.dir.join("camera-sim.toml"));
+    assert_eq!(sim.namespace, "elsewhere");
+}
+
+#[test]
+fn bare_binary_names_are_found_in_the_bin_dir_then_on_path() {
+    let bench = Bench::new("find");
+    bench.standin("a", "");
+    let standin = std::path::Path::new(common::STANDIN);
+    let config = bench.config(&[
+        "[[process]]\nname = \"a\"\nbinary = \"vservo-standin\"\nconfig = \"a.toml\"\nrestart = \"never\"\nready_after_s = 0.0\n".to_owned(),
+    ]);
+    let options = UpOptions {
+        bin_dir: standin.parent().map(std::path::Path::to_owned),
+        ..UpOptions::default()
+    };
+    let plan = Plan::new(&config, &options).expect("found in the bin dir");
+    assert_eq!(plan.processes[0].executable, standin);
+
+    let elsewhere = UpOptions {
+        bin_dir: Some(bench.dir.clone()),
+        ..UpOptions::default()
+    };
+    let error = Plan::new(&config, &elsewhere).expect_err("not in the bench folder nor on PATH");
+    assert!(
+        error.to_string().contains(&bench.dir.display().to_string()),
+        "names where it looked: {error}"
+    );
+
+    std::fs::remove_file(bench.dir.join("a.toml")).expect("remove");
+    let error = Plan::new(&config, &options).expect_err("config missing");
+    assert!(
+        matches!(&error, LaunchError::ChildConfigMissing { process, .. } if process == "a"),
+        "{error:?}"
+    );
+}
