@@ -465,14 +465,17 @@ fn is_ready(process: &PlannedProcess, namespace: &str, running: &Running) -> boo
 }
 
 /// Signals the child's process group (the child leads its own group, so the terminal's
-/// Ctrl-C reaches only the launcher, which then stops the children in order).
+/// Ctrl-C reaches only the launcher, which then stops the children in order), or the child
+/// alone if it left that group.
 fn kill_group(pid: u32, signal: libc::c_int) {
     let Ok(pid) = libc::pid_t::try_from(pid) else {
         return;
     };
     // SAFETY: kill has no memory-safety preconditions.
     unsafe {
-        libc::kill(-pid, signal);
+        if libc::kill(-pid, signal) != 0 {
+            libc::kill(pid, signal);
+        }
     }
 }
 

@@ -20,9 +20,15 @@ impl StopFlag {
     }
 
     /// A flag that SIGTERM and SIGINT set too (signal-hook; the handlers stay installed).
+    /// A second SIGTERM/SIGINT while the flag is already set ends the process at once with
+    /// exit code 1 (an operator's second Ctrl-C during a slow stop); the children then get
+    /// their SIGTERM through `PR_SET_PDEATHSIG`.
     pub fn on_signals() -> Result<Self, LaunchError> {
         let flag = Self::new();
         for signal in [SIGTERM, SIGINT] {
+            // Registered first, so it sees the flag as it was before this signal.
+            signal_hook::flag::register_conditional_shutdown(signal, 1, Arc::clone(&flag.0))
+                .map_err(LaunchError::Signals)?;
             signal_hook::flag::register(signal, Arc::clone(&flag.0))
                 .map_err(LaunchError::Signals)?;
         }

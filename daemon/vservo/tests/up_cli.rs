@@ -9,12 +9,16 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// Records start and stop in events.log next to its `--config` file (named `<name>.conf`);
-/// `crash` in that file: exit 7 after 0.3 s.
+/// `crash` in that file: exit 7 after 0.3 s; `slow-stop`: takes 1 s to stop.
 const STANDIN: &str = r#"#!/bin/sh
 name=$(basename "$2" .conf)
 events="$(dirname "$2")/events.log"
 echo "start $name $$" >> "$events"
-trap 'echo "stop $name $$" >> "$events"; exit 0' TERM
+if grep -q slow-stop "$2"; then
+  trap 'sleep 1; echo "stop $name $$" >> "$events"; exit 0' TERM
+else
+  trap 'echo "stop $name $$" >> "$events"; exit 0' TERM
+fi
 echo "$name up in $4"
 echo "$name on stderr" >&2
 if grep -q crash "$2"; then sleep 0.3; exit 7; fi
@@ -208,6 +212,31 @@ fn sigkill_of_the_launcher_leaves_no_child_alive() {
         "{:?}",
         bench.events()
     );
+}
+
+#[test]
+fn a_second_signal_during_a_slow_stop_exits_at_once() {
+    let bench = Bench::new("twice", &[("joints", "never", "slow-stop")]);
+    let up = bench.up();
+    bench.wait_for_starts(1);
+    std::thread::sleep(Duration::from_millis(200));
+    signal(&up, libc::SIGTERM);
+    std::thread::sleep(Duration::from_millis(200));
+    let began = Instant::now();
+    signal(&up, libc::SIGTERM);
+    let (code, _, _) = finish(up);
+    assert_eq!(code, Some(1));
+    assert!(
+        began.elapsed() < Duration::from_millis(500),
+        "{:?}",
+        began.elapsed()
+    );
+    // The joint driver still finishes its own stop.
+    let pids = bench.pids();
+    assert!(eventually(Duration::from_secs(3), || pids
+        .iter()
+        .all(|&pid| !alive(pid))));
+    assert!(bench.events().iter().any(|e| e.starts_with("stop joints")));
 }
 
 #[test]
