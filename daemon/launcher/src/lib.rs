@@ -77,6 +77,8 @@ pub enum LaunchError {
     Signals(#[source] std::io::Error),
     #[error(transparent)]
     Messages(#[from] vservo_messages::MessageError),
+    #[error("cannot start the supervisor thread")]
+    Thread(#[source] std::io::Error),
     #[error("the supervisor thread panicked")]
     SupervisorPanicked,
 }

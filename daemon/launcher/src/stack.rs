@@ -87,7 +87,7 @@ pub fn start(plan: Plan, stop: StopFlag) -> Result<Stack, LaunchError> {
         std::thread::Builder::new()
             .name("vservo-supervisor".into())
             .spawn(move || Supervisor::new(plan, stop, status).run(&started_tx))
-            .map_err(LaunchError::Signals)?
+            .map_err(LaunchError::Thread)?
     };
     match started_rx.recv() {
         Ok(Ok(())) => Ok(Stack {
@@ -315,7 +315,7 @@ impl Supervisor {
             }
             Slot::Running(running) => {
                 let exited = match running.child.try_wait() {
-                    Ok(Some(status)) => Some(describe_failure(status)),
+                    Ok(Some(status)) => Some((status.success(), describe(status))),
                     Ok(None) if !running.ready => {
                         if is_ready(process, &self.plan.namespace, running) {
                             running.ready = true;
@@ -437,11 +437,6 @@ fn cleanup(node: &Node<ipc::Service>) -> u64 {
         );
     }
     state.cleanups
-}
-
-/// (exited with 0, description).
-fn describe_failure(status: ExitStatus) -> (bool, String) {
-    (status.success(), describe(status))
 }
 
 fn not_ready(process: &PlannedProcess) -> LaunchError {
