@@ -13,12 +13,12 @@ use std::time::{Duration, Instant};
 const STANDIN: &str = r#"#!/bin/sh
 name=$(basename "$2" .conf)
 events="$(dirname "$2")/events.log"
-echo "start $name $$" >> "$events"
 if grep -q slow-stop "$2"; then
   trap 'sleep 1; echo "stop $name $$" >> "$events"; exit 0' TERM
 else
   trap 'echo "stop $name $$" >> "$events"; exit 0' TERM
 fi
+echo "start $name $$" >> "$events"
 echo "$name up in $4"
 echo "$name on stderr" >&2
 if grep -q crash "$2"; then sleep 0.3; exit 7; fi
