@@ -63,6 +63,7 @@ struct Status {
 /// demo never leaves the processes running).
 #[derive(Debug)]
 pub struct Stack {
+    namespace: String,
     stop: StopFlag,
     status: Arc<Mutex<Status>>,
     /// `None` only once [`wait`](Self::wait) has taken it.
@@ -80,6 +81,7 @@ pub fn start(plan: Plan, stop: StopFlag) -> Result<Stack, LaunchError> {
             .map(|p| (p.name().to_owned(), None, 0))
             .collect(),
     }));
+    let namespace = plan.namespace.clone();
     let (started_tx, started_rx) = mpsc::channel();
     let supervisor = {
         let stop = stop.clone();
@@ -91,6 +93,7 @@ pub fn start(plan: Plan, stop: StopFlag) -> Result<Stack, LaunchError> {
     };
     match started_rx.recv() {
         Ok(Ok(())) => Ok(Stack {
+            namespace,
             stop,
             status,
             supervisor: Some(supervisor),
@@ -108,6 +111,11 @@ pub fn start(plan: Plan, stop: StopFlag) -> Result<Stack, LaunchError> {
 }
 
 impl Stack {
+    /// The iceoryx2 namespace of every process (where a client such as `vservoctl` connects).
+    pub fn namespace(&self) -> &str {
+        &self.namespace
+    }
+
     /// (name, pid) of every child running now, in start order.
     pub fn pids(&self) -> Vec<(String, u32)> {
         let status = self.status.lock().unwrap_or_else(|e| e.into_inner());

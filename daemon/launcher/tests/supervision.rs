@@ -37,6 +37,7 @@ fn starts_in_order_waiting_for_readiness_and_stops_in_reverse_order() {
     );
     let pids: Vec<u32> = stack.pids().into_iter().map(|(_, pid)| pid).collect();
     assert_eq!(pids, bench.pids());
+    assert_eq!(stack.namespace(), bench.namespace);
     assert!(!bench.services_left().is_empty());
     assert!(eventually(Duration::from_secs(2), || bench
         .events()
