@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, Translation3, Vector3, Vector6};
 use serde::Deserialize;
-use vservo_can::{CanError, CanTransport, SocketCanTransport};
+use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_joints::clock::{Clock, CycleTimer, MonotonicClock};
 use vservo_joints::config::{ConfigError as JointsConfigError, JointsConfig};
 use vservo_math::pose::isometry_from_pose_vector;
@@ -398,7 +398,7 @@ pub fn run(
 ) -> Result<CellStats, CellError> {
     run_on(
         config,
-        || SocketCanTransport::open(&config.interface),
+        || open_transport(&config.interface),
         || shutdown.requested(),
     )
 }
