@@ -285,7 +285,10 @@ impl StatusReport {
                     self.errors.pose[5]
                 ),
             ),
-            ("feature error", format!("{:.3} px", self.errors.feature_norm)),
+            (
+                "feature error",
+                format!("{:.3} px", self.errors.feature_norm),
+            ),
             ("loop rate", format!("{:.1} Hz", self.loop_rate_hz)),
             (
                 "last reason",

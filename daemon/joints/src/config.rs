@@ -65,6 +65,15 @@ pub struct Timeouts {
     pub transition_ms: u64,
     /// How long after SYNC the TPDOs of that SYNC are collected (at most the cycle).
     pub tpdo_window_ms: u64,
+    /// Consecutive cycles a drive's TPDO may be missing before it is a fault: 1 faults on the
+    /// first miss; 2 (the default) rides out one late answer (a scheduling hiccup of the
+    /// master or the drive) and still detects a silent drive within two cycles.
+    #[serde(default = "default_missing_tpdo_cycles")]
+    pub missing_tpdo_cycles: u32,
+}
+
+fn default_missing_tpdo_cycles() -> u32 {
+    2
 }
 
 /// Heartbeat times: the master's own producer and what it writes to the drives.
@@ -232,6 +241,10 @@ impl JointsConfig {
         positive("timeouts.sdo_ms", self.timeouts.sdo_ms)?;
         positive("timeouts.transition_ms", self.timeouts.transition_ms)?;
         positive("timeouts.tpdo_window_ms", self.timeouts.tpdo_window_ms)?;
+        positive(
+            "timeouts.missing_tpdo_cycles",
+            u64::from(self.timeouts.missing_tpdo_cycles),
+        )?;
         let hb = &self.heartbeat;
         positive("heartbeat.master_producer_ms", hb.master_producer_ms.into())?;
         positive("heartbeat.drive_producer_ms", hb.drive_producer_ms.into())?;

@@ -146,6 +146,8 @@ struct Drive {
     state: DriveState,
     actual: i32,
     tpdo_seen: bool,
+    /// Consecutive cycles without this drive's TPDO1.
+    missing_tpdo_cycles: u32,
     last_heartbeat_ns: u64,
     heartbeat_state: Option<NmtState>,
     emergency: Option<Emergency>,
@@ -577,8 +579,11 @@ impl<T: CanTransport> Master<T> {
         for joint in 0..self.joints {
             let drive = &mut self.drives[joint];
             let cfg = &self.config.joints[joint];
-            if !drive.tpdo_seen {
+            if drive.tpdo_seen {
+                drive.missing_tpdo_cycles = 0;
+            } else {
                 self.stats.missing_tpdos += 1;
+                drive.missing_tpdo_cycles += 1;
             }
             let actual = cfg.to_rad(drive.actual);
             let following = (drive.motion.position - actual).abs() > cfg.following_error_rad;
@@ -600,7 +605,7 @@ impl<T: CanTransport> Master<T> {
                 Some(FaultReason::NotOperational(state))
             } else if let Some(emergency) = drive.emergency.take() {
                 Some(FaultReason::Emergency(emergency))
-            } else if !drive.tpdo_seen {
+            } else if drive.missing_tpdo_cycles >= self.config.timeouts.missing_tpdo_cycles {
                 Some(FaultReason::MissingTpdo)
             } else if self.mode == MasterMode::Enabling {
                 (drive.state != DriveState::OperationEnabled
