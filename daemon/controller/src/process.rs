@@ -124,6 +124,10 @@ pub fn run(config: &ControllerConfig, shutdown: &Shutdown) -> Result<ProcessStat
                     publish(&output, &mut controller)?;
                     stats.setpoints += 1;
                 }
+                // A request whose wake-up was missed is still answered.
+                stats.requests += operator.answer_pending(|request| {
+                    controller.handle_request(request, monotonic_now_ns())
+                })? as u64;
                 continue;
             }
             Wake::Notified(activity) => {

@@ -322,16 +322,17 @@ where
     }
 
     pub fn server(&self) -> Result<CommandServer<Req, Resp>, MessageError> {
-        let server = self
-            .commands
-            .server_builder()
-            .create()
-            .map_err(|source| MessageError::port(&self.name, "server", source))?;
+        // The listener first: a client that sees the server must find someone to wake.
         let listener = self
             .request_event
             .listener_builder()
             .create()
             .map_err(|source| MessageError::port(&self.name, "listener", source))?;
+        let server = self
+            .commands
+            .server_builder()
+            .create()
+            .map_err(|source| MessageError::port(&self.name, "server", source))?;
         let response_notifier = self
             .response_event
             .notifier_builder()

@@ -107,7 +107,8 @@ fn track(driver: &mut JointDriver<UserBusMember>, goal: &[f64]) -> JointStates {
     let states = *driver.states();
     let mut increments = [0.0; MAX_JOINTS];
     for joint in 0..states.joints {
-        increments[joint] = goal[joint] - states.commanded[joint];
+        // Increments add to the driver's goal (docs/joints.md).
+        increments[joint] = goal[joint] - states.goal[joint];
     }
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
@@ -352,7 +353,7 @@ fn configuration_errors_name_the_key() {
     );
     let error = error_of("../robots/crs-a465.toml", "../robots/missing.toml");
     assert!(error.contains("missing.toml"), "{error}");
-    let error = error_of("interface = \"vcan0\"", "interface = \"vcan0\"\nspeed = 3");
+    let error = error_of("rate_hz = 100.0", "rate_hz = 100.0\nspeed = 3");
     assert!(error.contains("speed"), "{error}");
     let error = error_of(
         "[object]",

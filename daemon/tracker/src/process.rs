@@ -430,6 +430,8 @@ impl TrackerProcess {
                     self.stalled = true;
                     self.stats.stalls += 1;
                 }
+                // A request whose wake-up was missed is still answered.
+                self.answer_requests()?;
                 return Ok(Step::DeadlinePassed);
             }
             Wake::Notified(activity) => {

@@ -354,7 +354,15 @@ fn the_camera_process_reports_a_stall_when_the_cell_stops() {
     // The cell publishes for a while, then stops (as if it died).
     let (node, _) = open_node("sim-source-test-cell").unwrap();
     let services = Services::new(&node, &namespace);
-    let outlet = services.sim_truth().unwrap().outlet().unwrap();
+    let truth = services.sim_truth().unwrap();
+    let outlet = truth.outlet().unwrap();
+    // History 0: truths sent before the camera subscribed are never seen (a loaded machine
+    // may take a while to start it).
+    let start = Instant::now();
+    while truth.subscribers() == 0 {
+        assert!(start.elapsed() < PATIENCE, "the camera never subscribed");
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let still = pose([0.0, 0.0, 30.0, 0.0, 0.0, 0.0]);
     for sequence in 0..30 {
         publish(&outlet, sequence, &still);
