@@ -1,0 +1,448 @@
+//! Matches the streams per frame and counts what was lost. Every message carries the frame's
+//! [`Stamp`], so a frame's times are collected under its sequence number whatever order the
+//! bench happens to read the streams in; the CAN write of a frame is the `write_time_ns` of
+//! the first joint state whose `applied` stamp is that frame's.
+
+use std::collections::BTreeMap;
+
+use vservo_messages::{FrameHeader, JointSetpoint, JointState, SimTruth, Stamp, TrackedFeatures};
+
+use crate::stats::Distribution;
+
+/// The pipeline stages, in data-flow order; each ends with the publish (or CAN write) named.
+pub const STAGE_NAMES: [&str; 4] = ["camera", "tracker", "controller", "CAN write"];
+
+/// What the bench saw of one frame (CLOCK_MONOTONIC ns).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameTimes {
+    pub capture_ns: u64,
+    /// The frame itself was received (not only a message derived from it).
+    pub frame_seen: bool,
+    pub frame_publish_ns: Option<u64>,
+    pub features_publish_ns: Option<u64>,
+    pub setpoint_publish_ns: Option<u64>,
+    pub can_write_ns: Option<u64>,
+}
+
+impl FrameTimes {
+    /// Times at the end of each stage, in [`STAGE_NAMES`] order.
+    fn stage_ends(&self) -> [Option<u64>; 4] {
+        [
+            self.frame_publish_ns,
+            self.features_publish_ns,
+            self.setpoint_publish_ns,
+            self.can_write_ns,
+        ]
+    }
+}
+
+/// One stage over the run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageSummary {
+    pub name: &'static str,
+    /// Capture → end of this stage.
+    pub from_capture: Distribution,
+    /// End of the previous stage (capture for the camera) → end of this one.
+    pub own: Distribution,
+    /// This stage's part of the summed end-to-end latency over the frames that completed
+    /// every stage (the shares add up to 1).
+    pub share_of_end_to_end: f64,
+}
+
+/// Cycles lost, each where it was lost.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Losses {
+    /// Frame sequence numbers in the window that nothing (frame, features, set point) carried.
+    pub frames_skipped: u64,
+    pub frames_without_features: u64,
+    pub features_without_setpoint: u64,
+    /// Set points whose stamp no joint state ever reported as applied (superseded within one
+    /// bus cycle by the next, or dropped).
+    pub setpoints_not_applied: u64,
+    /// Increase of the joint driver's `bus.missed_cycles` over the window.
+    pub driver_missed_cycles: u64,
+    /// Joint states more than 1.5 periods apart (a bus cycle that published nothing).
+    pub joint_state_gaps: u64,
+    /// Gaps in the cell's truth sequence (the cell counts periods: a gap is a skipped deadline).
+    pub cell_overruns: u64,
+}
+
+impl Losses {
+    /// Every lost cycle, whichever stage lost it.
+    pub fn total(&self) -> u64 {
+        self.frames_skipped
+            + self.frames_without_features
+            + self.features_without_setpoint
+            + self.setpoints_not_applied
+            + self.driver_missed_cycles
+            + self.joint_state_gaps
+            + self.cell_overruns
+    }
+}
+
+/// The figures of one run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    /// Frames the window should hold (last − first sequence + 1).
+    pub expected_frames: u64,
+    /// Frames whose set point reached the bus (they have an end-to-end latency).
+    pub completed_frames: u64,
+    pub stages: [StageSummary; 4],
+    pub losses: Losses,
+    /// Gaps in the controller's set-point counter as the bench saw it: set points the bench's
+    /// own subscription lost (diagnostic; not a pipeline loss).
+    pub bench_missed_setpoints: u64,
+}
+
+impl Summary {
+    /// Capture → CAN write.
+    pub fn end_to_end(&self) -> Distribution {
+        self.stages[3].from_capture
+    }
+}
+
+/// Collects the streams of one run; [`summarise`](Self::summarise) evaluates a window.
+#[derive(Debug, Default)]
+pub struct Recorder {
+    frames: BTreeMap<u64, FrameTimes>,
+    /// (setpoint_sequence, publish time) in arrival order.
+    setpoint_counter: Vec<(u64, u64)>,
+    /// (sample time, missed_cycles counter).
+    joint_states: Vec<(u64, u64)>,
+    /// (truth time, sequence).
+    truths: Vec<(u64, u64)>,
+}
+
+impl Recorder {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Room for `cycles` bus cycles of joint states, truths and set points.
+    pub fn with_capacity(cycles: usize) -> Self {
+        Self {
+            frames: BTreeMap::new(),
+            setpoint_counter: Vec::with_capacity(cycles),
+            joint_states: Vec::with_capacity(cycles),
+            truths: Vec::with_capacity(cycles),
+        }
+    }
+
+    fn frame(&mut self, stamp: Stamp) -> &mut FrameTimes {
+        self.frames
+            .entry(stamp.sequence)
+            .or_insert_with(|| FrameTimes {
+                capture_ns: stamp.capture_time_ns,
+                ..FrameTimes::default()
+            })
+    }
+
+    pub fn on_frame(&mut self, header: &FrameHeader) {
+        let frame = self.frame(header.stamp);
+        frame.frame_seen = true;
+        frame.frame_publish_ns = Some(header.publish_time_ns);
+    }
+
+    pub fn on_features(&mut self, features: &TrackedFeatures) {
+        let frame = self.frame(features.stamp);
+        frame
+            .frame_publish_ns
+            .get_or_insert(features.frame_publish_time_ns);
+        frame.features_publish_ns = Some(features.publish_time_ns);
+    }
+
+    pub fn on_setpoint(&mut self, setpoint: &JointSetpoint) {
+        self.frame(setpoint.stamp).setpoint_publish_ns = Some(setpoint.publish_time_ns);
+        self.setpoint_counter
+            .push((setpoint.setpoint_sequence, setpoint.publish_time_ns));
+    }
+
+    pub fn on_joint_state(&mut self, state: &JointState) {
+        self.joint_states
+            .push((state.sample_time_ns, state.bus.missed_cycles));
+        if state.applied == Stamp::default() {
+            return;
+        }
+        // Only a frame a set point was seen for: the driver keeps reporting the last one.
+        if let Some(frame) = self.frames.get_mut(&state.applied.sequence)
+            && frame.setpoint_publish_ns.is_some()
+        {
+            frame.can_write_ns.get_or_insert(state.write_time_ns);
+        }
+    }
+
+    pub fn on_truth(&mut self, truth: &SimTruth) {
+        self.truths.push((truth.time_ns, truth.sequence));
+    }
+
+    /// Capture time of the first frame a set point was seen for: where servoing began.
+    pub fn first_setpoint_capture_ns(&self) -> Option<u64> {
+        self.frames
+            .values()
+            .find(|f| f.setpoint_publish_ns.is_some())
+            .map(|f| f.capture_ns)
+    }
+
+    /// The figures of the frames captured in `[from_ns, to_ns)`; joint states and truths by
+    /// their own times in the same window. `period_ns` is the bus cycle.
+    pub fn summarise(&self, from_ns: u64, to_ns: u64, period_ns: u64) -> Summary {
+        let in_window = |t: u64| (from_ns..to_ns).contains(&t);
+        let frames: Vec<(u64, &FrameTimes)> = self
+            .frames
+            .iter()
+            .filter(|(_, f)| in_window(f.capture_ns))
+            .map(|(&sequence, f)| (sequence, f))
+            .collect();
+        let mut losses = Losses::default();
+        let expected_frames = match (frames.first(), frames.last()) {
+            (Some((first, _)), Some((last, _))) => last - first + 1,
+            _ => 0,
+        };
+        losses.frames_skipped = expected_frames - frames.len() as u64;
+
+        let mut from_capture: [Vec<u64>; 4] = Default::default();
+        let mut own: [Vec<u64>; 4] = Default::default();
+        let mut own_sums = [0u128; 4];
+        let mut completed_frames = 0;
+        for (_, frame) in &frames {
+            let ends = frame.stage_ends();
+            if frame.features_publish_ns.is_none() {
+                losses.frames_without_features += 1;
+            } else if frame.setpoint_publish_ns.is_none() {
+                losses.features_without_setpoint += 1;
+            } else if frame.can_write_ns.is_none() {
+                losses.setpoints_not_applied += 1;
+            }
+            let mut previous = Some(frame.capture_ns);
+            for (stage, end) in ends.iter().enumerate() {
+                if let Some(end) = *end {
+                    from_capture[stage].push(end.saturating_sub(frame.capture_ns));
+                    if let Some(start) = previous {
+                        own[stage].push(end.saturating_sub(start));
+                    }
+                }
+                previous = *end;
+            }
+            if ends.iter().all(Option::is_some) {
+                completed_frames += 1;
+                let mut previous = frame.capture_ns;
+                for (stage, end) in ends.iter().flatten().enumerate() {
+                    own_sums[stage] += u128::from(end.saturating_sub(previous));
+                    previous = *end;
+                }
+            }
+        }
+        let total: u128 = own_sums.iter().sum();
+        let stages = std::array::from_fn(|stage| StageSummary {
+            name: STAGE_NAMES[stage],
+            from_capture: Distribution::of(&mut from_capture[stage]),
+            own: Distribution::of(&mut own[stage]),
+            share_of_end_to_end: if total == 0 {
+                0.0
+            } else {
+                own_sums[stage] as f64 / total as f64
+            },
+        });
+
+        let states: Vec<&(u64, u64)> = self
+            .joint_states
+            .iter()
+            .filter(|(t, _)| in_window(*t))
+            .collect();
+        if let (Some(first), Some(last)) = (states.first(), states.last()) {
+            losses.driver_missed_cycles = last.1.saturating_sub(first.1);
+        }
+        losses.joint_state_gaps = states
+            .windows(2)
+            .filter(|pair| pair[1].0.saturating_sub(pair[0].0) * 2 > period_ns * 3)
+            .count() as u64;
+        losses.cell_overruns = sequence_gaps(
+            self.truths
+                .iter()
+                .filter(|(t, _)| in_window(*t))
+                .map(|(_, sequence)| *sequence),
+        );
+        let bench_missed_setpoints = sequence_gaps(
+            self.setpoint_counter
+                .iter()
+                .filter(|(t, _)| in_window(*t))
+                .map(|(sequence, _)| *sequence),
+        );
+        Summary {
+            expected_frames,
+            completed_frames,
+            stages,
+            losses,
+            bench_missed_setpoints,
+        }
+    }
+}
+
+/// Numbers skipped in an increasing sequence (a repeat or step back counts nothing).
+fn sequence_gaps(sequence: impl Iterator<Item = u64>) -> u64 {
+    let mut gaps = 0;
+    let mut previous: Option<u64> = None;
+    for value in sequence {
+        if let Some(previous) = previous
+            && value > previous + 1
+        {
+            gaps += value - previous - 1;
+        }
+        previous = Some(previous.map_or(value, |p| p.max(value)));
+    }
+    gaps
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+    const PERIOD: u64 = 10 * MS;
+
+    fn stamp(sequence: u64) -> Stamp {
+        Stamp {
+            sequence,
+            capture_time_ns: sequence * PERIOD,
+        }
+    }
+
+    /// Frame `sequence` through every stage: camera 1 ms, tracker +2 ms, controller +1 ms,
+    /// CAN write `write_after_ms` after the capture.
+    fn full_cycle(recorder: &mut Recorder, sequence: u64, write_after_ms: u64) {
+        let capture = sequence * PERIOD;
+        recorder.on_frame(&FrameHeader {
+            stamp: stamp(sequence),
+            publish_time_ns: capture + MS,
+            ..FrameHeader::default()
+        });
+        recorder.on_features(&TrackedFeatures {
+            stamp: stamp(sequence),
+            frame_publish_time_ns: capture + MS,
+            publish_time_ns: capture + 3 * MS,
+            ..TrackedFeatures::default()
+        });
+        recorder.on_setpoint(&JointSetpoint {
+            stamp: stamp(sequence),
+            setpoint_sequence: sequence,
+            publish_time_ns: capture + 4 * MS,
+            ..JointSetpoint::default()
+        });
+        recorder.on_joint_state(&JointState {
+            applied: stamp(sequence),
+            sample_time_ns: capture + write_after_ms * MS,
+            write_time_ns: capture + write_after_ms * MS,
+            ..JointState::default()
+        });
+    }
+
+    #[test]
+    fn latencies_per_stage_are_measured_from_the_frames_own_capture() {
+        let mut recorder = Recorder::new();
+        for sequence in 1..=100 {
+            full_cycle(&mut recorder, sequence, 5);
+        }
+        let summary = recorder.summarise(0, 1000 * PERIOD, PERIOD);
+        assert_eq!(summary.expected_frames, 100);
+        assert_eq!(summary.completed_frames, 100);
+        assert_eq!(summary.losses, Losses::default());
+        let from_capture: Vec<u64> = summary
+            .stages
+            .iter()
+            .map(|s| s.from_capture.p50_ns)
+            .collect();
+        assert_eq!(from_capture, [MS, 3 * MS, 4 * MS, 5 * MS]);
+        let own: Vec<u64> = summary.stages.iter().map(|s| s.own.max_ns).collect();
+        assert_eq!(own, [MS, 2 * MS, MS, MS]);
+        let shares: Vec<f64> = summary
+            .stages
+            .iter()
+            .map(|s| s.share_of_end_to_end)
+            .collect();
+        assert_eq!(shares, [0.2, 0.4, 0.2, 0.2]);
+        assert_eq!(summary.end_to_end().samples, 100);
+    }
+
+    #[test]
+    fn each_loss_is_counted_where_it_happened() {
+        let mut recorder = Recorder::new();
+        for sequence in 1..=10 {
+            match sequence {
+                // Never published by anyone: a skipped frame.
+                3 => {}
+                // The tracker published nothing for it.
+                5 => recorder.on_frame(&FrameHeader {
+                    stamp: stamp(5),
+                    publish_time_ns: 5 * PERIOD + MS,
+                    ..FrameHeader::default()
+                }),
+                // A set point superseded before the bus cycle: never reported as applied.
+                7 => {
+                    full_cycle(&mut recorder, 7, 5);
+                    recorder.frames.get_mut(&7).unwrap().can_write_ns = None;
+                }
+                _ => full_cycle(&mut recorder, sequence, 5),
+            }
+        }
+        let summary = recorder.summarise(0, 1000 * PERIOD, PERIOD);
+        assert_eq!(summary.expected_frames, 10);
+        assert_eq!(summary.completed_frames, 7);
+        assert_eq!(summary.losses.frames_skipped, 1);
+        assert_eq!(summary.losses.frames_without_features, 1);
+        assert_eq!(summary.losses.setpoints_not_applied, 1);
+        // Joint states of frames 2 → 4 and 4 → 6 are two periods apart.
+        assert_eq!(summary.losses.joint_state_gaps, 2);
+        assert_eq!(summary.losses.total(), 5);
+        // The counter skipped 3 and 5 (never sent), seen as set points the bench missed.
+        assert_eq!(summary.bench_missed_setpoints, 2);
+    }
+
+    #[test]
+    fn the_can_write_is_the_first_cycle_that_applied_the_set_point() {
+        let mut recorder = Recorder::new();
+        full_cycle(&mut recorder, 1, 11);
+        // The next cycle still reports the same set point, written again later.
+        recorder.on_joint_state(&JointState {
+            applied: stamp(1),
+            sample_time_ns: PERIOD + 21 * MS,
+            write_time_ns: PERIOD + 21 * MS,
+            ..JointState::default()
+        });
+        let summary = recorder.summarise(0, 10 * PERIOD, PERIOD);
+        assert_eq!(summary.end_to_end().max_ns, 11 * MS);
+    }
+
+    #[test]
+    fn driver_counters_and_cell_overruns_count_within_the_window_only() {
+        let mut recorder = Recorder::new();
+        for cycle in 0..20u64 {
+            recorder.on_joint_state(&JointState {
+                sample_time_ns: cycle * PERIOD,
+                bus: vservo_messages::BusStatistics {
+                    missed_cycles: cycle / 5,
+                    ..Default::default()
+                },
+                ..JointState::default()
+            });
+            // The cell skipped its deadlines 12 and 13.
+            let sequence = if cycle >= 12 { cycle + 2 } else { cycle };
+            recorder.on_truth(&SimTruth {
+                sequence,
+                time_ns: cycle * PERIOD,
+                ..SimTruth::default()
+            });
+        }
+        let whole = recorder.summarise(0, 20 * PERIOD, PERIOD);
+        assert_eq!(whole.losses.driver_missed_cycles, 3);
+        assert_eq!(whole.losses.cell_overruns, 2);
+        let early = recorder.summarise(0, 10 * PERIOD, PERIOD);
+        assert_eq!(early.losses.driver_missed_cycles, 1);
+        assert_eq!(early.losses.cell_overruns, 0);
+    }
+
+    #[test]
+    fn sequence_gaps_ignore_repeats() {
+        assert_eq!(sequence_gaps([1, 2, 2, 5, 6].into_iter()), 2);
+        assert_eq!(sequence_gaps(std::iter::empty()), 0);
+    }
+}

@@ -1,0 +1,278 @@
+//! The bench's tables, as markdown (printed as they are and written to a file that
+//! docs/benchmarks.md quotes).
+
+use std::fmt::Write;
+
+use crate::record::Summary;
+
+/// The issue's targets.
+pub const END_TO_END_P99_TARGET_NS: u64 = 1_000_000;
+
+/// CPU use of one process over the recorded window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProcessCpu {
+    pub name: String,
+    /// % of one core.
+    pub percent: f64,
+}
+
+/// One configuration's run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunReport {
+    /// E.g. "normal scheduling" or "SCHED_FIFO".
+    pub label: String,
+    pub seconds: f64,
+    pub summary: Summary,
+    pub cpu: Vec<ProcessCpu>,
+    pub retargets_accepted: u32,
+    pub retargets_refused: u32,
+    /// The controller's state at the end, and the reason of its last transition.
+    pub final_state: String,
+}
+
+impl RunReport {
+    pub fn latency_target_met(&self) -> bool {
+        let e2e = self.summary.end_to_end();
+        e2e.samples > 0 && e2e.p99_ns <= END_TO_END_P99_TARGET_NS
+    }
+
+    pub fn cycle_target_met(&self) -> bool {
+        self.summary.completed_frames > 0 && self.summary.losses.total() == 0
+    }
+
+    pub fn total_cpu_percent(&self) -> f64 {
+        self.cpu.iter().map(|p| p.percent).sum()
+    }
+}
+
+fn ms(ns: u64) -> String {
+    format!("{:.3}", ns as f64 / 1e6)
+}
+
+fn verdict(met: bool) -> &'static str {
+    if met { "**met**" } else { "**not met**" }
+}
+
+/// The tables of one run.
+pub fn markdown(run: &RunReport) -> String {
+    let s = &run.summary;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "#### {}: {:.0} s, {} frames expected, {} reached the bus\n",
+        run.label, run.seconds, s.expected_frames, s.completed_frames
+    );
+    let _ = writeln!(
+        out,
+        "| stage | capture → end p50 (ms) | p99 | max | stage alone p50 (ms) | p99 | max | share of end to end |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    for stage in &s.stages {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {} | {} | {} | {:.1} % |",
+            stage.name,
+            ms(stage.from_capture.p50_ns),
+            ms(stage.from_capture.p99_ns),
+            ms(stage.from_capture.max_ns),
+            ms(stage.own.p50_ns),
+            ms(stage.own.p99_ns),
+            ms(stage.own.max_ns),
+            100.0 * stage.share_of_end_to_end
+        );
+    }
+    let e2e = s.end_to_end();
+    let _ = writeln!(
+        out,
+        "| **end to end** (capture → CAN write) | **{}** | **{}** | **{}** | | | | 100 % |\n",
+        ms(e2e.p50_ns),
+        ms(e2e.p99_ns),
+        ms(e2e.max_ns)
+    );
+    let l = &s.losses;
+    let _ = writeln!(out, "| missed cycles | count |");
+    let _ = writeln!(out, "|---|---:|");
+    for (what, count) in [
+        ("frames skipped (sequence gaps)", l.frames_skipped),
+        (
+            "frames the tracker published nothing for",
+            l.frames_without_features,
+        ),
+        (
+            "features the controller published no set point for",
+            l.features_without_setpoint,
+        ),
+        (
+            "set points never applied (no joint state with their stamp)",
+            l.setpoints_not_applied,
+        ),
+        ("joint driver `missed_cycles`", l.driver_missed_cycles),
+        (
+            "bus cycles without a joint state (> 1.5 periods apart)",
+            l.joint_state_gaps,
+        ),
+        ("cell overruns (truth sequence gaps)", l.cell_overruns),
+    ] {
+        let _ = writeln!(out, "| {what} | {count} |");
+    }
+    let _ = writeln!(out, "| **total** | **{}** |\n", l.total());
+    let _ = writeln!(out, "| process | CPU (% of one core) |");
+    let _ = writeln!(out, "|---|---:|");
+    for process in &run.cpu {
+        let _ = writeln!(out, "| {} | {:.1} |", process.name, process.percent);
+    }
+    let _ = writeln!(out, "| **all** | **{:.1}** |\n", run.total_cpu_percent());
+    let _ = writeln!(
+        out,
+        "Targets: end-to-end p99 ≤ 1 ms {} (p99 {} ms); no missed cycle in {} {} ({} missed). \
+         Retargets: {} accepted, {} refused; controller at the end: {}. \
+         Set points the bench's own subscription lost: {}.",
+        verdict(run.latency_target_met()),
+        ms(e2e.p99_ns),
+        s.expected_frames,
+        verdict(run.cycle_target_met()),
+        l.total(),
+        run.retargets_accepted,
+        run.retargets_refused,
+        run.final_state,
+        s.bench_missed_setpoints
+    );
+    out
+}
+
+/// Side by side, with the ratio second / first where a ratio makes sense.
+pub fn comparison_markdown(first: &RunReport, second: &RunReport) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "| | {} | {} | {} / {} |",
+        first.label, second.label, second.label, first.label
+    );
+    let _ = writeln!(out, "|---|---:|---:|---:|");
+    let ratio = |a: f64, b: f64| {
+        if a > 0.0 {
+            format!("{:.2}×", b / a)
+        } else {
+            "–".to_owned()
+        }
+    };
+    let (a, b) = (first.summary.end_to_end(), second.summary.end_to_end());
+    for (what, x, y) in [
+        ("end to end p50 (ms)", a.p50_ns, b.p50_ns),
+        ("end to end p99 (ms)", a.p99_ns, b.p99_ns),
+        ("end to end max (ms)", a.max_ns, b.max_ns),
+    ] {
+        let _ = writeln!(
+            out,
+            "| {what} | {} | {} | {} |",
+            ms(x),
+            ms(y),
+            ratio(x as f64, y as f64)
+        );
+    }
+    for (stage_a, stage_b) in first.summary.stages.iter().zip(&second.summary.stages) {
+        let _ = writeln!(
+            out,
+            "| {} alone p99 (ms) | {} | {} | {} |",
+            stage_a.name,
+            ms(stage_a.own.p99_ns),
+            ms(stage_b.own.p99_ns),
+            ratio(stage_a.own.p99_ns as f64, stage_b.own.p99_ns as f64)
+        );
+    }
+    let _ = writeln!(
+        out,
+        "| missed cycles | {} | {} | |",
+        first.summary.losses.total(),
+        second.summary.losses.total()
+    );
+    let _ = writeln!(
+        out,
+        "| CPU, all processes (% of one core) | {:.1} | {:.1} | {} |",
+        first.total_cpu_percent(),
+        second.total_cpu_percent(),
+        ratio(first.total_cpu_percent(), second.total_cpu_percent())
+    );
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::Recorder;
+    use vservo_messages::{FrameHeader, JointSetpoint, JointState, Stamp, TrackedFeatures};
+
+    fn run(label: &str, write_after_ns: u64) -> RunReport {
+        let mut recorder = Recorder::new();
+        for sequence in 1..=50u64 {
+            let stamp = Stamp {
+                sequence,
+                capture_time_ns: sequence * 10_000_000,
+            };
+            let capture = stamp.capture_time_ns;
+            recorder.on_frame(&FrameHeader {
+                stamp,
+                publish_time_ns: capture + 100_000,
+                ..FrameHeader::default()
+            });
+            recorder.on_features(&TrackedFeatures {
+                stamp,
+                frame_publish_time_ns: capture + 100_000,
+                publish_time_ns: capture + 200_000,
+                ..TrackedFeatures::default()
+            });
+            recorder.on_setpoint(&JointSetpoint {
+                stamp,
+                setpoint_sequence: sequence,
+                publish_time_ns: capture + 300_000,
+                ..JointSetpoint::default()
+            });
+            recorder.on_joint_state(&JointState {
+                applied: stamp,
+                sample_time_ns: capture + write_after_ns,
+                write_time_ns: capture + write_after_ns,
+                ..JointState::default()
+            });
+        }
+        RunReport {
+            label: label.into(),
+            seconds: 0.5,
+            summary: recorder.summarise(0, u64::MAX, 10_000_000),
+            cpu: vec![ProcessCpu {
+                name: "joints".into(),
+                percent: 4.0,
+            }],
+            retargets_accepted: 1,
+            retargets_refused: 0,
+            final_state: "servoing".into(),
+        }
+    }
+
+    #[test]
+    fn the_verdicts_follow_the_measured_p99_and_losses() {
+        let fast = run("fast", 900_000);
+        assert!(fast.latency_target_met() && fast.cycle_target_met());
+        let text = markdown(&fast);
+        assert!(
+            text.contains("end-to-end p99 ≤ 1 ms **met** (p99 0.900 ms)"),
+            "{text}"
+        );
+        assert!(text.contains("| **total** | **0** |"), "{text}");
+        let slow = run("slow", 11_000_000);
+        assert!(!slow.latency_target_met());
+        assert!(markdown(&slow).contains("**not met** (p99 11.000 ms)"));
+    }
+
+    #[test]
+    fn the_comparison_gives_ratios_second_over_first() {
+        let text = comparison_markdown(&run("timer", 11_000_000), &run("triggered", 1_100_000));
+        assert!(
+            text.contains("| end to end p50 (ms) | 11.000 | 1.100 | 0.10× |"),
+            "{text}"
+        );
+        assert!(
+            text.contains("| CAN write alone p99 (ms) | 10.700 | 0.800 | 0.07× |"),
+            "{text}"
+        );
+    }
+}
