@@ -443,14 +443,16 @@ fn measure(
     let mut cpu_use: Vec<ProcessCpu> = pids
         .iter()
         .zip(before.iter().zip(&after))
-        .map(|((name, _), (b, a))| ProcessCpu {
+        .map(|((name, pid), (b, a))| ProcessCpu {
             name: name.clone(),
             percent: cpu::percent_of_one_core(*b, *a, elapsed),
+            fifo_threads: cpu::fifo_threads(*pid),
         })
         .collect();
     cpu_use.push(ProcessCpu {
         name: "cell-bench (this bench)".into(),
         percent: cpu::percent_of_one_core(bench_before, bench_after, elapsed),
+        fifo_threads: cpu::fifo_threads(std::process::id()),
     });
     let report = stack.stop()?;
     for child in &report.stopped {

@@ -65,6 +65,20 @@ pub fn read_ticks(pid: Option<u32>) -> Result<CpuTicks, CpuError> {
     parse_stat(&text).map_err(|reason| CpuError::Format { path, reason })
 }
 
+/// How many threads of `pid` run under SCHED_FIFO (the real-time configuration's check that
+/// `[realtime] priority` was applied and not refused).
+pub fn fifo_threads(pid: u32) -> usize {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return 0;
+    };
+    tasks
+        .flatten()
+        .filter_map(|task| task.file_name().to_str()?.parse::<libc::pid_t>().ok())
+        // SAFETY: sched_getscheduler only reads the policy of a thread id (-1 if it is gone).
+        .filter(|&tid| unsafe { libc::sched_getscheduler(tid) } == libc::SCHED_FIFO)
+        .count()
+}
+
 /// Clock ticks per second (`sysconf(_SC_CLK_TCK)`, 100 on Linux).
 pub fn ticks_per_second() -> u64 {
     // SAFETY: sysconf has no preconditions.
@@ -117,5 +131,10 @@ mod tests {
         let percent = percent_of_one_core(before, after, start.elapsed());
         // Busy on one thread for 200 ms: most of one core, never more than two cores.
         assert!(percent > 20.0 && percent <= 200.0, "{percent}");
+    }
+
+    #[test]
+    fn a_normally_scheduled_process_has_no_fifo_thread() {
+        assert_eq!(fifo_threads(std::process::id()), 0);
     }
 }

@@ -14,6 +14,8 @@ pub struct ProcessCpu {
     pub name: String,
     /// % of one core.
     pub percent: f64,
+    /// Threads under SCHED_FIFO at the end of the run.
+    pub fifo_threads: usize,
 }
 
 /// One configuration's run.
@@ -116,12 +118,19 @@ pub fn markdown(run: &RunReport) -> String {
         let _ = writeln!(out, "| {what} | {count} |");
     }
     let _ = writeln!(out, "| **total** | **{}** |\n", l.total());
-    let _ = writeln!(out, "| process | CPU (% of one core) |");
-    let _ = writeln!(out, "|---|---:|");
+    let _ = writeln!(
+        out,
+        "| process | CPU (% of one core) | SCHED_FIFO threads |"
+    );
+    let _ = writeln!(out, "|---|---:|---:|");
     for process in &run.cpu {
-        let _ = writeln!(out, "| {} | {:.1} |", process.name, process.percent);
+        let _ = writeln!(
+            out,
+            "| {} | {:.1} | {} |",
+            process.name, process.percent, process.fifo_threads
+        );
     }
-    let _ = writeln!(out, "| **all** | **{:.1}** |\n", run.total_cpu_percent());
+    let _ = writeln!(out, "| **all** | **{:.1}** | |\n", run.total_cpu_percent());
     let _ = writeln!(
         out,
         "Targets: end-to-end p99 ≤ 1 ms {} (p99 {} ms); no missed cycle in {} {} ({} missed). \
@@ -241,6 +250,7 @@ mod tests {
             cpu: vec![ProcessCpu {
                 name: "joints".into(),
                 percent: 4.0,
+                fifo_threads: 0,
             }],
             retargets_accepted: 1,
             retargets_refused: 0,
