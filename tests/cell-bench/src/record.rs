@@ -5,7 +5,9 @@
 
 use std::collections::BTreeMap;
 
-use vservo_messages::{FrameHeader, JointSetpoint, JointState, SimTruth, Stamp, TrackedFeatures};
+use vservo_messages::{
+    FrameHeader, JointSetpoint, JointState, JointStreamState, SimTruth, Stamp, TrackedFeatures,
+};
 
 use crate::stats::Distribution;
 
@@ -92,6 +94,9 @@ pub struct Summary {
     /// Gaps in the controller's set-point counter as the bench saw it: set points the bench's
     /// own subscription lost (diagnostic; not a pipeline loss).
     pub bench_missed_setpoints: u64,
+    /// Bus cycles in which the joint driver had stopped the stream or a drive reported a
+    /// fault (set points are ignored then: a cause of the losses above, not more of them).
+    pub stopped_or_faulted_cycles: u64,
 }
 
 impl Summary {
@@ -107,8 +112,8 @@ pub struct Recorder {
     frames: BTreeMap<u64, FrameTimes>,
     /// (setpoint_sequence, publish time) in arrival order.
     setpoint_counter: Vec<(u64, u64)>,
-    /// (sample time, missed_cycles counter).
-    joint_states: Vec<(u64, u64)>,
+    /// (sample time, missed_cycles counter, stopped or faulted).
+    joint_states: Vec<(u64, u64, bool)>,
     /// (truth time, sequence).
     truths: Vec<(u64, u64)>,
 }
@@ -158,8 +163,10 @@ impl Recorder {
     }
 
     pub fn on_joint_state(&mut self, state: &JointState) {
+        let stopped = state.stream_state == JointStreamState::Stopped as u32
+            || state.fault_bits.iter().any(|&bits| bits != 0);
         self.joint_states
-            .push((state.sample_time_ns, state.bus.missed_cycles));
+            .push((state.sample_time_ns, state.bus.missed_cycles, stopped));
         if state.applied == Stamp::default() {
             return;
         }
@@ -244,11 +251,12 @@ impl Recorder {
             },
         });
 
-        let states: Vec<&(u64, u64)> = self
+        let states: Vec<&(u64, u64, bool)> = self
             .joint_states
             .iter()
-            .filter(|(t, _)| in_window(*t))
+            .filter(|(t, _, _)| in_window(*t))
             .collect();
+        let stopped_or_faulted_cycles = states.iter().filter(|(_, _, stopped)| *stopped).count();
         if let (Some(first), Some(last)) = (states.first(), states.last()) {
             losses.driver_missed_cycles = last.1.saturating_sub(first.1);
         }
@@ -274,6 +282,7 @@ impl Recorder {
             stages,
             losses,
             bench_missed_setpoints,
+            stopped_or_faulted_cycles: stopped_or_faulted_cycles as u64,
         }
     }
 }
@@ -432,10 +441,21 @@ mod tests {
                 ..SimTruth::default()
             });
         }
-        let whole = recorder.summarise(0, 20 * PERIOD, PERIOD);
+        recorder.on_joint_state(&JointState {
+            sample_time_ns: 20 * PERIOD,
+            stream_state: JointStreamState::Stopped as u32,
+            bus: vservo_messages::BusStatistics {
+                missed_cycles: 3,
+                ..Default::default()
+            },
+            ..JointState::default()
+        });
+        let whole = recorder.summarise(0, 21 * PERIOD, PERIOD);
+        assert_eq!(whole.stopped_or_faulted_cycles, 1);
         assert_eq!(whole.losses.driver_missed_cycles, 3);
         assert_eq!(whole.losses.cell_overruns, 2);
         let early = recorder.summarise(0, 10 * PERIOD, PERIOD);
+        assert_eq!(early.stopped_or_faulted_cycles, 0);
         assert_eq!(early.losses.driver_missed_cycles, 1);
         assert_eq!(early.losses.cell_overruns, 0);
     }

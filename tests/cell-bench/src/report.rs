@@ -117,7 +117,12 @@ pub fn markdown(run: &RunReport) -> String {
     ] {
         let _ = writeln!(out, "| {what} | {count} |");
     }
-    let _ = writeln!(out, "| **total** | **{}** |\n", l.total());
+    let _ = writeln!(out, "| **total** | **{}** |", l.total());
+    let _ = writeln!(
+        out,
+        "| bus cycles with the set-point stream stopped or a drive fault (a cause, not counted again) | {} |\n",
+        s.stopped_or_faulted_cycles
+    );
     let _ = writeln!(
         out,
         "| process | CPU (% of one core) | SCHED_FIFO threads |"
