@@ -77,7 +77,9 @@ enum BenchError {
     },
     #[error("no set point within {0:?} of `start`: the loop did not close")]
     NoSetpoint(Duration),
-    #[error("the cell stopped by itself during the run (see the processes' log lines above)")]
+    #[error(
+        "a process of the cell died or was restarted during the run (see the processes' log lines above)"
+    )]
     StackEnded,
     #[error("cannot write {path:?}")]
     Write {
