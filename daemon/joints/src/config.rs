@@ -99,6 +99,22 @@ pub struct StreamConfig {
     pub stale_cycles: u32,
     /// Further time without a set point before a controlled stop that needs a resume.
     pub stop_after_ms: u64,
+    /// While the stream is fresh, a set point's arrival runs the cycle at once (SYNC follows
+    /// the camera) instead of waiting for the free-running timer; `false`: timer only.
+    #[serde(default = "default_frame_synchronous")]
+    pub frame_synchronous: bool,
+    /// How long after `last SYNC + cycle` the timer runs the cycle when no set point came
+    /// (µs; default a quarter cycle): covers the camera's jitter without a fallback cycle.
+    #[serde(default)]
+    pub fallback_grace_us: Option<u64>,
+    /// Two SYNCs are never closer (µs; default half a cycle): a burst of set points is merged
+    /// into one cycle, the freshest wins, so the drives' interpolation stays smooth.
+    #[serde(default)]
+    pub min_sync_spacing_us: Option<u64>,
+}
+
+fn default_frame_synchronous() -> bool {
+    true
 }
 
 /// One joint and its amplifier.
@@ -252,6 +268,28 @@ impl JointsConfig {
         positive("heartbeat.master_consumer_ms", hb.master_consumer_ms.into())?;
         positive("stream.stale_cycles", self.stream.stale_cycles.into())?;
         positive("stream.stop_after_ms", self.stream.stop_after_ms)?;
+        let cycle_us = self.cycle_ms * 1_000;
+        for (key, value, min) in [
+            ("stream.fallback_grace_us", self.stream.fallback_grace_us, 0),
+            (
+                "stream.min_sync_spacing_us",
+                self.stream.min_sync_spacing_us,
+                1,
+            ),
+        ] {
+            if let Some(value) = value
+                && !(min..=cycle_us).contains(&value)
+            {
+                return Err(ConfigError::Cell {
+                    key,
+                    problem: Problem::OutOfRange {
+                        value: value.min(i64::MAX as u64) as i64,
+                        min: min as i64,
+                        max: cycle_us as i64,
+                    },
+                });
+            }
+        }
         if !(1..=MAX_NODE_ID).contains(&hb.master_node_id) {
             return Err(ConfigError::Cell {
                 key: "heartbeat.master_node_id",
@@ -307,6 +345,20 @@ impl JointsConfig {
 
     pub fn cycle_s(&self) -> f64 {
         self.cycle_ms as f64 * 1e-3
+    }
+
+    /// See [`StreamConfig::fallback_grace_us`].
+    pub fn fallback_grace_ns(&self) -> u64 {
+        self.stream
+            .fallback_grace_us
+            .map_or(self.cycle_ns() / 4, |us| us * 1_000)
+    }
+
+    /// See [`StreamConfig::min_sync_spacing_us`].
+    pub fn min_sync_spacing_ns(&self) -> u64 {
+        self.stream
+            .min_sync_spacing_us
+            .map_or(self.cycle_ns() / 2, |us| us * 1_000)
     }
 
     /// `ms` rounded up to whole cycles (at least one).

@@ -182,8 +182,27 @@ impl<T: CanTransport> JointDriver<T> {
         self.master.quick_stop();
     }
 
-    /// One bus cycle (blocks until its deadline).
+    /// One bus cycle on the timer (blocks until its deadline).
     pub fn cycle(&mut self) -> Result<&JointStates, CanError> {
+        self.run_cycle(None)
+    }
+
+    /// One bus cycle now, triggered by the set point just submitted; the timer re-phases to
+    /// it and fires one period plus `grace_ns` later if no set point triggers the next one
+    /// (see [`Master::cycle_now`]).
+    pub fn cycle_now(&mut self, grace_ns: u64) -> Result<&JointStates, CanError> {
+        self.run_cycle(Some(grace_ns))
+    }
+
+    /// Whether set points may trigger the cycle: only while the stream is fresh and the
+    /// drives follow it. Otherwise (waiting, holding, stopped, enabling, quick stop, fault)
+    /// the timer drives the cycle.
+    pub fn set_points_trigger(&self) -> bool {
+        self.stream == StreamState::Fresh && self.master.mode() == MasterMode::Operational
+    }
+
+    /// `triggered`: run now with this fallback grace instead of on the timer.
+    fn run_cycle(&mut self, triggered: Option<u64>) -> Result<&JointStates, CanError> {
         let config = self.master.config();
         let stale_cycles = u64::from(config.stream.stale_cycles);
         let stop_cycles = stale_cycles + config.cycles_for_ms(config.stream.stop_after_ms);
@@ -223,7 +242,10 @@ impl<T: CanTransport> JointDriver<T> {
             StreamState::Fresh => MotionRequest::Track(self.goal),
             _ => MotionRequest::Stop,
         };
-        let report = self.master.cycle(request)?;
+        let report = match triggered {
+            Some(grace_ns) => self.master.cycle_now(request, grace_ns)?,
+            None => self.master.cycle(request)?,
+        };
         if self.stream != StreamState::Fresh || self.master.mode() != MasterMode::Operational {
             self.goal_to_command();
         }

@@ -168,6 +168,7 @@ pub struct Master<T: CanTransport> {
     stats: BusStats,
     cycle: u64,
     next_heartbeat_ns: u64,
+    last_sync_ns: u64,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -206,6 +207,7 @@ impl<T: CanTransport> Master<T> {
             stats: BusStats::default(),
             cycle: 0,
             next_heartbeat_ns: now,
+            last_sync_ns: 0,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -466,6 +468,39 @@ impl<T: CanTransport> Master<T> {
     /// One bus cycle: wait for the deadline, send RPDOs and SYNC, collect, supervise.
     pub fn cycle(&mut self, request: MotionRequest) -> Result<CycleReport, CanError> {
         let deadline_ns = self.timer.wait(self.clock.as_ref());
+        self.run_cycle(deadline_ns, request)
+    }
+
+    /// One bus cycle now, without waiting for the timer (a set point triggered it), and the
+    /// timer re-phased to it: its next deadline is one period plus `grace_ns` from now, the
+    /// fallback when no trigger comes. The caller keeps the SYNCs apart (see
+    /// [`last_sync_ns`](Self::last_sync_ns)); the drives' interpolation period stays the
+    /// nominal cycle.
+    pub fn cycle_now(
+        &mut self,
+        request: MotionRequest,
+        grace_ns: u64,
+    ) -> Result<CycleReport, CanError> {
+        let now = self.clock.now_ns();
+        let deadline_ns = self.timer.rephase(now, grace_ns);
+        self.run_cycle(deadline_ns, request)
+    }
+
+    /// When the next timer-driven [`cycle`](Self::cycle) runs (master clock).
+    pub fn next_deadline_ns(&self) -> u64 {
+        self.timer.next_deadline_ns()
+    }
+
+    /// When the last SYNC was sent (master clock; 0 before the first).
+    pub fn last_sync_ns(&self) -> u64 {
+        self.last_sync_ns
+    }
+
+    fn run_cycle(
+        &mut self,
+        deadline_ns: u64,
+        request: MotionRequest,
+    ) -> Result<CycleReport, CanError> {
         self.stats.overruns = self.timer.overruns();
         self.cycle += 1;
         self.stats.cycles = self.cycle;
@@ -493,6 +528,7 @@ impl<T: CanTransport> Master<T> {
         }
         let write_ns = self.clock.now_ns();
         self.send(&pdo::sync_frame())?;
+        self.last_sync_ns = self.clock.now_ns();
         self.collect()?;
         let new_fault = self.supervise();
         if self.mode == MasterMode::Enabling

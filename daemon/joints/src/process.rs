@@ -1,16 +1,21 @@
-//! The joint-driver process: a thin iceoryx2 shell around [`JointDriver`]. Every cycle it
-//! drains the set-point subscriber without blocking (the freshest set point wins, older
-//! ones are counted as superseded), submits it, runs the bus cycle (which sleeps to its
-//! absolute deadline on CLOCK_MONOTONIC) and publishes a [`JointState`]. Stale streams are
+//! The joint-driver process: a thin iceoryx2 shell around [`JointDriver`]. While the stream is
+//! fresh it sleeps on the set-point listener and runs the bus cycle as soon as a set point
+//! arrives (frame-synchronous: the write follows the capture by the controller's latency, not
+//! by up to a period), never two SYNCs closer than `stream.min_sync_spacing_us`; when none
+//! comes by the last SYNC + cycle + `stream.fallback_grace_us`, and in every other state, the
+//! cycle runs on its absolute-deadline timer, draining the subscriber without blocking. The
+//! freshest set point wins, older ones are counted as superseded. Every cycle publishes a
+//! [`JointState`]. Stale streams are
 //! the driver's business; on SIGTERM/SIGINT the joints come to a controlled stop first.
 //! The configuration is [`ProcessConfig`] (`config/joints.toml`).
 
 use std::path::PathBuf;
+use std::time::Duration;
 
 use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_messages::{
     BusStatistics, Inlet, JointSetpoint, JointState, JointStreamState, LatencyStatistics,
-    MessageError, Outlet, Services, Shutdown, Stamp, open_node,
+    MessageError, Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
 };
 use vservo_runtime::{ConfigFileError, apply_realtime};
 
@@ -53,6 +58,9 @@ pub struct RunStats {
     pub received: u64,
     /// Set points replaced by a fresher one within the same cycle (never submitted).
     pub superseded: u64,
+    /// Cycles run at once on a set point's arrival (frame-synchronous); the rest ran on the
+    /// timer.
+    pub triggered: u64,
     /// Cycles of the controlled stop at shutdown.
     pub stop_cycles: u64,
 }
@@ -61,8 +69,8 @@ impl std::fmt::Display for RunStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "cycles={} received={} superseded={} stop_cycles={}",
-            self.cycles, self.received, self.superseded, self.stop_cycles
+            "cycles={} triggered={} received={} superseded={} stop_cycles={}",
+            self.cycles, self.triggered, self.received, self.superseded, self.stop_cycles
         )
     }
 }
@@ -178,7 +186,72 @@ fn stop_cycle_bound(config: &JointsConfig) -> u64 {
     (ramp_s / config.cycle_s()).ceil() as u64 + 10
 }
 
-/// Runs the cycle until `shutdown`, then stops the joints under control and returns.
+/// Takes every set point waiting in the subscriber; the freshest wins, the ones it replaces
+/// are counted as superseded.
+fn take_set_points(
+    set_points: &Inlet<JointSetpoint, ()>,
+    service: &str,
+    freshest: &mut Option<JointSetpoint>,
+    stats: &mut RunStats,
+) -> Result<(), ProcessError> {
+    while let Some(sample) = set_points
+        .subscriber
+        .receive()
+        .map_err(|source| MessageError::receive(service, source))?
+    {
+        stats.received += 1;
+        if freshest.replace(*sample.payload()).is_some() {
+            stats.superseded += 1;
+        }
+    }
+    Ok(())
+}
+
+/// How the next cycle starts.
+enum Trigger {
+    /// On the free-running timer (sleeps to its deadline).
+    Timer,
+    /// Now: a set point came (frame-synchronous cycle).
+    SetPoint,
+    /// Shutdown was signalled while waiting: go to the controlled stop.
+    Shutdown,
+}
+
+/// Frame-synchronous wait: sleeps (ppoll, no polling) until a set point is there and the last
+/// SYNC is at least `spacing_ns` old, or until the timer's fallback deadline.
+fn await_set_point<T: CanTransport>(
+    driver: &JointDriver<T>,
+    sleeper: &mut Sleeper<'_>,
+    take: &mut impl FnMut(&mut Option<JointSetpoint>) -> Result<(), ProcessError>,
+    freshest: &mut Option<JointSetpoint>,
+    spacing_ns: u64,
+) -> Result<Trigger, ProcessError> {
+    let fallback_ns = driver.master().next_deadline_ns();
+    let earliest_ns = driver.master().last_sync_ns() + spacing_ns;
+    loop {
+        take(freshest)?;
+        let now = driver.now_ns();
+        if freshest.is_some() && now >= earliest_ns {
+            return Ok(Trigger::SetPoint);
+        }
+        if now >= fallback_ns {
+            return Ok(Trigger::Timer);
+        }
+        // A set point before the minimum spacing waits for it (later ones supersede it).
+        let until = if freshest.is_some() {
+            earliest_ns.min(fallback_ns)
+        } else {
+            fallback_ns
+        };
+        if let Wake::Shutdown = sleeper.wait(Duration::from_nanos(until - now))? {
+            return Ok(Trigger::Shutdown);
+        }
+    }
+}
+
+/// Runs the cycle until `shutdown`, then stops the joints under control and returns. While
+/// the stream is fresh (and `stream.frame_synchronous`), a set point's arrival runs the cycle
+/// at once; otherwise, and as the fallback, the timer does (see docs/joints.md, "Cycle").
 pub fn run_driver<T: CanTransport>(
     driver: &mut JointDriver<T>,
     set_points: &Inlet<JointSetpoint, ()>,
@@ -189,28 +262,37 @@ pub fn run_driver<T: CanTransport>(
     let mut latency = LatencyWindow::new();
     let mut applied = Stamp::default();
     let mut submitted: Option<(u64, Stamp)> = None;
-    let stop_bound = stop_cycle_bound(driver.master().config());
+    let config = driver.master().config();
+    let stop_bound = stop_cycle_bound(config);
+    let frame_synchronous = config.stream.frame_synchronous;
+    let grace_ns = config.fallback_grace_ns();
+    let spacing_ns = config.min_sync_spacing_ns();
     let joints = driver.master().joints();
-    let service = states_out.service().to_owned();
+    let set_point_service = vservo_messages::names::JOINT_SETPOINTS;
+    let mut sleeper = Sleeper::new(shutdown);
+    sleeper.attach(&set_points.listener)?;
     loop {
         let stopping = shutdown.requested();
+        let mut trigger = Trigger::Timer;
         if stopping {
             if stats.stop_cycles == 0 {
                 tracing::info!("shutdown requested: controlled stop");
             }
             driver.stop();
         } else {
-            vservo_messages::drain(&[&set_points.listener])?;
             let mut freshest: Option<JointSetpoint> = None;
-            while let Some(sample) = set_points
-                .subscriber
-                .receive()
-                .map_err(|source| MessageError::receive(&service, source))?
-            {
-                stats.received += 1;
-                if freshest.replace(*sample.payload()).is_some() {
-                    stats.superseded += 1;
-                }
+            let mut take = |freshest: &mut Option<JointSetpoint>| {
+                take_set_points(set_points, set_point_service, freshest, &mut stats)
+            };
+            if frame_synchronous && driver.set_points_trigger() {
+                trigger =
+                    await_set_point(driver, &mut sleeper, &mut take, &mut freshest, spacing_ns)?;
+            } else {
+                sleeper.drain()?;
+                take(&mut freshest)?;
+            }
+            if let Trigger::Shutdown = trigger {
+                continue;
             }
             if let Some(set_point) = freshest {
                 let mut increments = [0.0; MAX_JOINTS];
@@ -225,7 +307,13 @@ pub fn run_driver<T: CanTransport>(
             }
         }
         let before = driver.states().latency.count;
-        let states = *driver.cycle()?;
+        let states = match trigger {
+            Trigger::SetPoint => {
+                stats.triggered += 1;
+                *driver.cycle_now(grace_ns)?
+            }
+            _ => *driver.cycle()?,
+        };
         stats.cycles += 1;
         if states.latency.count > before {
             latency.record(states.latency.last_ns);

@@ -89,6 +89,9 @@ fn bad_cell_values_name_the_key() {
         ("cycle_ms", "0", "cycle_ms"),
         ("drive_consumer_ms", "40", "heartbeat.drive_consumer_ms"),
         ("stale_cycles", "0", "stream.stale_cycles"),
+        ("fallback_grace_us", "10001", "stream.fallback_grace_us"),
+        ("min_sync_spacing_us", "0", "stream.min_sync_spacing_us"),
+        ("min_sync_spacing_us", "20000", "stream.min_sync_spacing_us"),
         ("master_node_id", "1", "node_id"),
     ] {
         match JointsConfig::parse(&with("crs-a255.toml", key, 0, value), Path::new("x")) {
@@ -106,4 +109,23 @@ fn bad_cell_values_name_the_key() {
         Err(ConfigError::Parse { .. }) => {}
         other => panic!("unknown key accepted: {other:?}"),
     }
+}
+
+#[test]
+fn frame_synchronous_keys_default_to_fractions_of_the_cycle() {
+    let text = text("crs-a255.toml")
+        .lines()
+        .filter(|line| !line.starts_with("fallback_grace_us") && !line.starts_with("min_sync"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let config = JointsConfig::parse(&text, Path::new("x")).unwrap();
+    assert!(config.stream.frame_synchronous);
+    assert_eq!(config.fallback_grace_ns(), config.cycle_ns() / 4);
+    assert_eq!(config.min_sync_spacing_ns(), config.cycle_ns() / 2);
+    let configured = JointsConfig::parse(
+        &with("crs-a255.toml", "min_sync_spacing_us", 0, "3000"),
+        Path::new("x"),
+    )
+    .unwrap();
+    assert_eq!(configured.min_sync_spacing_ns(), 3_000_000);
 }

@@ -320,3 +320,130 @@ fn a_bad_config_is_one_line_and_exit_1() {
     );
     let _ = std::fs::remove_dir_all(&directory);
 }
+
+/// Set points at the camera's steady 100 Hz, as the controller publishes them: the process
+/// runs its cycle on their arrival, so capture → CAN write (the `end_to_end` it publishes) is
+/// the wake-up and the RPDO writes, not the wait for a free-running timer. Figures printed;
+/// the assertion (p50 below half a period) stays robust on a loaded machine.
+#[test]
+fn steady_set_points_are_written_within_a_fraction_of_a_period() {
+    const STEADY: u64 = 150;
+    let id = std::process::id();
+    let bus = format!("joints-steady-{id}");
+    let namespace = format!("vservo-test-joints-steady-{id}");
+    let directory = std::env::temp_dir().join(format!("vservo-joints-steady-{id}"));
+    let config_path = write_config(&directory, &bus);
+    let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
+    let period = joints_config.cycle_ns();
+
+    let (node, _) = open_node("joints-steady-controller").expect("node");
+    let services = Services::new(&node, &namespace);
+    let states = services.joint_states().unwrap().inlet().unwrap();
+    let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
+    let initial: Vec<f64> = joints_config
+        .joints
+        .iter()
+        .map(|joint| 0.5 * (joint.lower + joint.upper))
+        .collect();
+    let drives = SimulatedJoints::spawn(
+        &joints_config,
+        &initial,
+        JointLag::new(0.02).unwrap(),
+        Arc::new(MonotonicClock),
+        || ShmBusMember::open(&bus),
+    )
+    .unwrap();
+    let mut joints = KillOnDrop(Some(
+        Command::new(env!("CARGO_BIN_EXE_vservo-joints"))
+            .arg("--config")
+            .arg(&config_path)
+            .args(["--namespace", &namespace])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start vservo-joints"),
+    ));
+    let mut received: Vec<JointState> = Vec::new();
+    let collect = |received: &mut Vec<JointState>| {
+        while let Some(sample) = states.subscriber.receive().unwrap() {
+            received.push(*sample.payload());
+        }
+    };
+    let start = Instant::now();
+    while received.is_empty() {
+        assert!(start.elapsed() < PATIENCE, "no joint states");
+        std::thread::sleep(Duration::from_millis(2));
+        collect(&mut received);
+    }
+
+    let clock = MonotonicClock;
+    let mut next = monotonic_now_ns() + 4_300_000;
+    let mut published = vec![0u64; STEADY as usize + 1];
+    for sequence in 1..=STEADY {
+        vservo_joints::clock::Clock::sleep_until_ns(&clock, next);
+        let now = monotonic_now_ns();
+        let mut set_point = JointSetpoint {
+            stamp: Stamp {
+                sequence,
+                capture_time_ns: now,
+            },
+            setpoint_sequence: sequence,
+            publish_time_ns: now,
+            count: JOINTS as u32,
+            ..JointSetpoint::default()
+        };
+        set_point.increments[..JOINTS].fill(INCREMENT_RAD / 5.0);
+        set_points.send_copy(set_point).unwrap();
+        published[sequence as usize] = now;
+        next += period;
+        collect(&mut received);
+    }
+    let settle = Instant::now();
+    while received.last().unwrap().applied.sequence != STEADY {
+        assert!(
+            settle.elapsed() < PATIENCE,
+            "the last set point was never applied"
+        );
+        std::thread::sleep(Duration::from_millis(2));
+        collect(&mut received);
+    }
+    let last = *received.last().unwrap();
+    let mut latencies: Vec<u64> = (2..=STEADY)
+        .filter_map(|sequence| {
+            received
+                .iter()
+                .find(|state| state.applied.sequence == sequence)
+                .map(|state| state.write_time_ns - published[sequence as usize])
+        })
+        .collect();
+    latencies.sort_unstable();
+    let quantile = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
+    println!(
+        "capture → CAN write over {} set points at 100 Hz: p50 {:.3} ms p99 {:.3} ms max {:.3} ms; \
+         published end_to_end (last 128): p50 {:.3} ms p99 {:.3} ms max {:.3} ms; missed cycles {}",
+        latencies.len(),
+        quantile(0.5) as f64 * 1e-6,
+        quantile(0.99) as f64 * 1e-6,
+        *latencies.last().unwrap() as f64 * 1e-6,
+        last.end_to_end.p50_ns as f64 * 1e-6,
+        last.end_to_end.p99_ns as f64 * 1e-6,
+        last.end_to_end.max_ns as f64 * 1e-6,
+        last.bus.missed_cycles,
+    );
+    assert!(
+        latencies.len() as u64 >= STEADY - 10,
+        "most set points are applied: {}",
+        latencies.len()
+    );
+    assert!(quantile(0.5) < period / 2, "{latencies:?}");
+    assert!(last.end_to_end.p50_ns < period / 2, "{:?}", last.end_to_end);
+
+    let child = joints.0.take().unwrap();
+    terminate(&child);
+    let (status, stdout) = exit_of(child);
+    assert!(status.success(), "vservo-joints: {status:?} {stdout}");
+    println!("{}", stdout.trim());
+    for amplifier in drives.amplifiers {
+        amplifier.shut_down().unwrap();
+    }
+    let _ = std::fs::remove_dir_all(&directory);
+}
