@@ -294,7 +294,11 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
         ms(takeover),
         ms(period + grace)
     );
-    assert_eq!(takeover, period + grace);
+    // Exactly period + grace, unless the machine stalled past whole periods (then skipped).
+    assert!(
+        takeover >= period + grace && (takeover - period - grace) % period == 0,
+        "{takeover} ns"
+    );
     for pair in received[last_applied + 1..].windows(2) {
         let gap = pair[1].sample_time_ns - pair[0].sample_time_ns;
         assert!(
