@@ -296,13 +296,13 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
     );
     // Exactly period + grace, unless the machine stalled past whole periods (then skipped).
     assert!(
-        takeover >= period + grace && (takeover - period - grace) % period == 0,
+        takeover >= period + grace && (takeover - period - grace).is_multiple_of(period),
         "{takeover} ns"
     );
     for pair in received[last_applied + 1..].windows(2) {
         let gap = pair[1].sample_time_ns - pair[0].sample_time_ns;
         assert!(
-            gap >= period && gap % period == 0,
+            gap >= period && gap.is_multiple_of(period),
             "timer cycles {gap} ns apart"
         );
     }
