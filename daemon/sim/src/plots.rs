@@ -140,6 +140,159 @@ pub fn write_plots(
     Ok(written)
 }
 
+/// One labelled line of a comparison figure: (t, value) or (x, y) points; NaN breaks it.
+#[derive(Clone, Debug, Default)]
+pub struct Series {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One time-series panel of a comparison figure.
+#[derive(Clone, Debug, Default)]
+pub struct Panel {
+    pub caption: String,
+    pub y_desc: String,
+    pub series: Vec<Series>,
+}
+
+/// Colour of the `k`-th series of a comparison figure.
+fn series_color(k: usize) -> RGBColor {
+    FEATURE_COLORS[k % FEATURE_COLORS.len()]
+}
+
+fn curves_of(series: &[Series]) -> Vec<Curve> {
+    series
+        .iter()
+        .enumerate()
+        .map(|(k, s)| Curve {
+            label: s.label.clone(),
+            color: series_color(k),
+            points: s.points.clone(),
+        })
+        .collect()
+}
+
+/// Draws `figure` into the PNG at `path` (created with its folder), mapping errors to
+/// [`PlotError::Draw`].
+fn write_png<'p>(
+    path: &'p Path,
+    size: (u32, u32),
+    figure: impl FnOnce(&DrawingArea<BitMapBackend<'p>, Shift>) -> DrawResult<BitMapBackend<'p>>,
+) -> Result<PathBuf, PlotError> {
+    register_embedded_font()?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|source| PlotError::CreateDir {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    figure(&root)
+        .and_then(|()| root.present())
+        .map_err(|e| PlotError::Draw {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        })?;
+    Ok(path.to_path_buf())
+}
+
+/// A figure of time-series panels stacked vertically, one colour per series (the same
+/// colour for the same series index in every panel): e.g. the error of several runs
+/// (`vservo demo`: one line per law).
+pub fn write_time_series(path: &Path, title: &str, panels: &[Panel]) -> Result<PathBuf, PlotError> {
+    let times = panels
+        .iter()
+        .flat_map(|p| p.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)));
+    let Some(t_range) = value_bounds(times) else {
+        return Err(PlotError::EmptyTrace);
+    };
+    let height = 120 + 360 * panels.len() as u32;
+    write_png(path, (1100, height), |root| {
+        root.fill(&WHITE)?;
+        let body = root
+            .margin(8, 0, 0, 0)
+            .titled(title, (FONT, 26).into_font().style(FontStyle::Bold))?;
+        let areas = body.split_evenly((panels.len().max(1), 1));
+        for (area, panel) in areas.iter().zip(panels) {
+            draw_time_panel_over(
+                area,
+                &panel.caption,
+                &panel.y_desc,
+                t_range,
+                &curves_of(&panel.series),
+            )?;
+        }
+        Ok(())
+    })
+}
+
+/// Three views (X–Y, X–Z, Y–Z, equal scales) of several 3-D paths (cm), one colour per
+/// path, each with its start ring and end dot.
+pub fn write_paths(
+    path: &Path,
+    title: &str,
+    paths: &[(String, Vec<[f64; 3]>)],
+) -> Result<PathBuf, PlotError> {
+    if paths.iter().all(|(_, points)| points.is_empty()) {
+        return Err(PlotError::EmptyTrace);
+    }
+    write_png(path, (1500, 620), |root| {
+        root.fill(&WHITE)?;
+        let body = root
+            .margin(8, 0, 0, 0)
+            .titled(title, (FONT, 26).into_font().style(FontStyle::Bold))?;
+        let (panels_area, legend) = split_legend(&body);
+        let panels = panels_area.split_evenly((1, 3));
+        let views = [
+            ("top view (X–Y)", "X (cm)", "Y (cm)", 0, 1),
+            ("side view (X–Z)", "X (cm)", "Z (cm)", 0, 2),
+            ("front view (Y–Z)", "Y (cm)", "Z (cm)", 1, 2),
+        ];
+        for (panel, (caption, x_desc, y_desc, a, b)) in panels.iter().zip(views) {
+            let projected: Vec<Vec<(f64, f64)>> = paths
+                .iter()
+                .map(|(_, points)| points.iter().map(|p| (p[a], p[b])).collect())
+                .collect();
+            let all: Vec<(f64, f64)> = projected.iter().flatten().copied().collect();
+            let (x_data, y_data) = path_bounds(&all).unwrap_or(((-1.0, 1.0), (-1.0, 1.0)));
+            let span = (x_data.1 - x_data.0).max(y_data.1 - y_data.0).max(1.0);
+            let pad = 0.08 * span;
+            let plot_area = panel.titled(caption, (FONT, 20))?;
+            let mut chart = equal_axes_chart(
+                &plot_area,
+                (
+                    (x_data.0 - pad, x_data.1 + pad),
+                    (y_data.0 - pad, y_data.1 + pad),
+                ),
+                (x_desc, y_desc),
+                |y| y,
+            )?;
+            for (k, points) in projected.iter().enumerate() {
+                let color = series_color(k);
+                draw_runs(&mut chart, points, color.stroke_width(2))?;
+                if let Some(&start) = points.iter().find(|p| is_finite(**p)) {
+                    chart.draw_series(std::iter::once(Circle::new(
+                        start,
+                        7,
+                        color.stroke_width(3),
+                    )))?;
+                }
+                if let Some(&end) = points.iter().rev().find(|p| is_finite(**p)) {
+                    chart.draw_series(std::iter::once(Circle::new(end, 5, color.filled())))?;
+                }
+            }
+        }
+        let mut entries: Vec<(String, Mark)> = paths
+            .iter()
+            .enumerate()
+            .map(|(k, (label, _))| (label.clone(), Mark::Line(series_color(k))))
+            .collect();
+        entries.push(("start".into(), Mark::Ring(AXIS_LINE_COLOR)));
+        entries.push(("end".into(), Mark::Dot(AXIS_LINE_COLOR)));
+        draw_legend(&legend, &entries)
+    })
+}
+
 /// The figures, in the order [`write_plots`] writes them.
 #[derive(Clone, Copy, Debug)]
 enum Figure {
@@ -457,8 +610,20 @@ fn draw_time_panel<DB: DrawingBackend>(
     rows: &[TraceRow],
     curves: &[Curve],
 ) -> DrawResult<DB> {
+    let t_range = value_bounds(rows.iter().map(|r| r.t)).unwrap_or((0.0, 1.0));
+    draw_time_panel_over(area, caption, y_desc, t_range, curves)
+}
+
+/// [`draw_time_panel`] over an explicit time range (curves that do not come from a trace).
+fn draw_time_panel_over<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    caption: &str,
+    y_desc: &str,
+    t_range: (f64, f64),
+    curves: &[Curve],
+) -> DrawResult<DB> {
     let (chart_area, legend) = split_legend(area);
-    let (t0, t1) = padded_if_flat(value_bounds(rows.iter().map(|r| r.t)).unwrap_or((0.0, 1.0)));
+    let (t0, t1) = padded_if_flat(t_range);
     let values = curves.iter().flat_map(|c| c.points.iter().map(|p| p.1));
     let (lo, hi) = value_bounds(values.chain([0.0])).unwrap_or((-1.0, 1.0));
     let (lo, hi) = padded_if_flat((lo, hi));
@@ -999,6 +1164,54 @@ mod tests {
         let err = write_plots(&target, &synthetic_trace(), &meta()).unwrap_err();
         assert!(matches!(err, PlotError::CreateDir { .. }), "{err}");
         assert!(err.to_string().contains(&*target.to_string_lossy()));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn comparison_figures_draw_one_colour_per_series() {
+        let dir = temp_dir("comparison");
+        let decay = |rate: f64| Series {
+            label: format!("rate {rate}"),
+            points: (0..200)
+                .map(|k| {
+                    let t = k as f64 * 0.01;
+                    (t, (-rate * t).exp())
+                })
+                .collect(),
+        };
+        let panel = Panel {
+            caption: "error".into(),
+            y_desc: "cm".into(),
+            series: vec![decay(2.0), decay(5.0)],
+        };
+        let errors =
+            write_time_series(&dir.join("errors.png"), "two runs", &[panel.clone(), panel])
+                .unwrap();
+        let image = decode_png(&errors);
+        assert_eq!((image.width, image.height), (1100, 120 + 2 * 360));
+        let path = |dz: f64| -> Vec<[f64; 3]> {
+            (0..50)
+                .map(|k| [k as f64 * 0.1, 0.0, -30.0 - dz * k as f64])
+                .collect()
+        };
+        let paths = write_paths(
+            &dir.join("paths.png"),
+            "two paths",
+            &[("a".into(), path(0.1)), ("b".into(), path(0.2))],
+        )
+        .unwrap();
+        for file in [&errors, &paths] {
+            let image = decode_png(file);
+            for k in 0..2 {
+                let c = series_color(k);
+                let drawn = count_pixels(&image, 0..image.height, |p| p == [c.0, c.1, c.2]);
+                assert!(drawn > 50, "{file:?}: series {k} has {drawn} pixels");
+            }
+        }
+        assert!(matches!(
+            write_time_series(&dir.join("none.png"), "empty", &[]),
+            Err(PlotError::EmptyTrace)
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

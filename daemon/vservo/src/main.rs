@@ -1,5 +1,8 @@
-//! `vservo`: the operator-facing entry point: `vservo sim` (one-process simulation) and
-//! `vservo up` (start and supervise the processes of a cell, daemon/launcher).
+//! `vservo`: the operator-facing entry point: `vservo sim` (one-process simulation),
+//! `vservo up` (start and supervise the processes of a cell, daemon/launcher) and
+//! `vservo demo` (the simulated cell through the chapter's sequence, measured).
+
+mod demo;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -48,6 +51,27 @@ enum Command {
         #[arg(long)]
         namespace: Option<String>,
     },
+    /// Bring up the simulated cell and run the chapter's sequence (general motion and the
+    /// retreat case under PBVS, IBVS and HVS, a moving target), measured on ground truth;
+    /// prints a summary table and writes summary.json, CSVs and plots (docs/operation.md).
+    Demo {
+        /// The launcher configuration.
+        #[arg(long, default_value = "config/vservo.toml")]
+        config: PathBuf,
+        /// Output folder.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+        /// Only the general motion under PBVS (a smoke test).
+        #[arg(long)]
+        quick: bool,
+        /// iceoryx2 namespace for every process (overrides the file's `namespace`); also
+        /// names the simulated cell's user-space CAN bus.
+        #[arg(long)]
+        namespace: Option<String>,
+        /// Do not build the stack's binaries through cargo, even when run by cargo.
+        #[arg(long)]
+        no_build: bool,
+    },
 }
 
 fn parse_law(s: &str) -> Result<LawKind, String> {
@@ -57,6 +81,46 @@ fn parse_law(s: &str) -> Result<LawKind, String> {
 
 fn main() -> ExitCode {
     match Cli::parse().command {
+        Command::Demo {
+            config,
+            out,
+            quick,
+            namespace,
+            no_build,
+        } => {
+            if std::env::var_os("RUST_LOG").is_none() {
+                // SAFETY: no other thread runs yet. Warnings only, from the demo and from
+                // the processes it starts (they inherit it), so the progress lines stay
+                // readable; RUST_LOG=info shows everything.
+                unsafe { std::env::set_var("RUST_LOG", "warn") };
+            }
+            vservo_runtime::shell::init_logging();
+            let options = demo::DemoOptions {
+                config,
+                out,
+                quick,
+                namespace,
+                build: !no_build,
+            };
+            match demo::run(&options) {
+                Ok(outcome) if outcome.failed.is_empty() => ExitCode::SUCCESS,
+                Ok(outcome) => {
+                    eprintln!(
+                        "vservo demo: did not converge: {}",
+                        outcome.failed.join(", ")
+                    );
+                    ExitCode::FAILURE
+                }
+                Err(demo::DemoError::Interrupted) => {
+                    eprintln!("vservo demo: interrupted; the stack was stopped");
+                    ExitCode::from(130)
+                }
+                Err(e) => {
+                    eprintln!("vservo demo: {}", vservo_runtime::shell::error_chain(&e));
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Sim { scenario, law, out } => match sim(&scenario, law, out) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
