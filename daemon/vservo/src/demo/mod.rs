@@ -125,7 +125,12 @@ const GENERAL_GOAL: [f64; 6] = [0.5, -0.5, 35.0, -0.3, 0.3, 0.0];
 const RETREAT_START: [f64; 6] = [0.0, 0.0, 35.0, 0.0, 0.0, 0.0];
 const RETREAT_GOAL: [f64; 6] = [0.0, 0.0, 35.0, std::f64::consts::FRAC_PI_4, 0.0, 0.0];
 /// The moving target: base-frame velocity (cm/s), kept at the start view.
-const TARGET_VELOCITY: [f64; 3] = [1.0, 0.0, 0.0];
+const TARGET_VELOCITY: [f64; 3] = [2.0, 0.0, 0.0];
+/// The moving target's steady mean position error must stay below this (cm). The shipped
+/// PBVS feed-forward (config/controller.toml) keeps only object motion beyond 2σ = 1 cm/s
+/// (a soft threshold), which leaves a lag of 1 cm/s ÷ gain 5 = 0.2 cm for any faster
+/// target; without feed-forward the 2 cm/s target lags 0.4 cm.
+const MOVING_TOLERANCE_CM: f64 = 0.3;
 const LAWS: [LawCode; 3] = [LawCode::Pbvs, LawCode::Ibvs, LawCode::Hvs];
 
 /// A move has converged once it stayed within tolerance this long.

@@ -14,7 +14,7 @@ use super::measure::{
     POSITION_TOLERANCE_CM, ROTATION_TOLERANCE_RAD, SteadyError, largest_retreat, settle_time,
     steady_error, time_settled,
 };
-use super::{DemoError, HOLD_S, MOVING_STEADY_FROM_S, MoveRun, Phase};
+use super::{DemoError, HOLD_S, MOVING_STEADY_FROM_S, MOVING_TOLERANCE_CM, MoveRun, Phase};
 
 pub fn law_label(law: LawCode) -> &'static str {
     match law {
@@ -25,12 +25,13 @@ pub fn law_label(law: LawCode) -> &'static str {
 }
 
 /// A move to a fixed goal converged when it held the tolerance for the hold time; the
-/// moving target when its steady mean error is within the tolerance.
+/// moving target when its steady mean error is within [`MOVING_TOLERANCE_CM`] and the
+/// rotation tolerance.
 pub fn converged(run: &MoveRun) -> bool {
     match run.phase {
         Phase::General | Phase::Retreat => time_settled(&run.samples) >= HOLD_S,
         Phase::Moving => steady(run).is_some_and(|s| {
-            s.mean_position_cm <= POSITION_TOLERANCE_CM
+            s.mean_position_cm <= MOVING_TOLERANCE_CM
                 && s.mean_rotation_rad <= ROTATION_TOLERANCE_RAD
         }),
     }
@@ -152,7 +153,8 @@ pub fn table(runs: &[MoveRun]) -> String {
     if runs.iter().any(|r| r.phase == Phase::Moving) {
         let _ = writeln!(
             text,
-            "(moving: final errors are the steady mean from t = {MOVING_STEADY_FROM_S} s)"
+            "(moving: final errors are the steady mean from t = {MOVING_STEADY_FROM_S} s; \
+             it passes below {MOVING_TOLERANCE_CM} cm)"
         );
     }
     let _ = writeln!(
@@ -203,7 +205,12 @@ pub fn write_outputs(out: &Path, runs: &[MoveRun]) -> Result<Vec<PathBuf>, DemoE
     let summaries: Vec<MoveSummary> = runs.iter().map(summarise).collect();
     let summary_path = out.join("summary.json");
     let json = serde_json::json!({
-        "tolerance": { "position_cm": POSITION_TOLERANCE_CM, "rotation_rad": ROTATION_TOLERANCE_RAD, "hold_s": HOLD_S },
+        "tolerance": {
+            "position_cm": POSITION_TOLERANCE_CM,
+            "rotation_rad": ROTATION_TOLERANCE_RAD,
+            "hold_s": HOLD_S,
+            "moving_steady_position_cm": MOVING_TOLERANCE_CM,
+        },
         "converged": summaries.iter().all(|s| s.converged),
         "moves": summaries,
     });
