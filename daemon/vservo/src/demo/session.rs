@@ -18,6 +18,8 @@ use super::DemoError;
 const CALL_TIMEOUT: Duration = Duration::from_secs(2);
 /// How long the operator server may take to appear after the controller is ready.
 const SERVER_WAIT: Duration = Duration::from_secs(5);
+/// How long a refused `start` is retried.
+const START_RETRY: Duration = Duration::from_secs(3);
 /// Poll period for truth and features (the cell publishes at 100 Hz).
 pub const POLL: Duration = Duration::from_millis(5);
 
@@ -119,9 +121,27 @@ impl Session {
             self.retarget(goal)?;
         } else {
             self.retarget(goal)?;
-            self.start(law)?;
+            self.start_when_ready(law)?;
         }
         Ok(())
+    }
+
+    /// `start`, retried for up to [`START_RETRY`] while the controller refuses it for a
+    /// passing reason (no recent frame, features not all seen yet), as an operator would.
+    fn start_when_ready(&self, law: LawCode) -> Result<ControllerStatus, DemoError> {
+        let began = Instant::now();
+        loop {
+            match self.start(law) {
+                Err(DemoError::Refused { reason, .. })
+                    if began.elapsed() < START_RETRY
+                        && (reason.starts_with("no recent frame")
+                            || reason.starts_with("features lost")) =>
+                {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                other => return other,
+            }
+        }
     }
 
     /// Every truth published since the last call, oldest first.
