@@ -207,7 +207,14 @@ fn operate(
     let client = services.operator()?.client()?;
     let mut start_request = request(OperatorCommand::Start);
     start_request.law = LawCode::Pbvs as u32;
-    let response = client.call(start_request, timeout)?;
+    // The tracker needs a few frames to acquire after the stack is up: the controller
+    // refuses `start` until it has a recent, tracked frame.
+    let patience = Instant::now() + Duration::from_secs(5);
+    let mut response = client.call(start_request, timeout)?;
+    while response.accepted == 0 && Instant::now() < patience {
+        std::thread::sleep(Duration::from_millis(100));
+        response = client.call(start_request, timeout)?;
+    }
     if response.accepted == 0 {
         let refused = BenchError::Refused {
             command: "start",
