@@ -1,0 +1,242 @@
+//! Figures from the recorded ground truth: pose error to a goal, settle time, joint
+//! velocities from successive truth joint positions, overshoot after a stop, the largest
+//! joint step relative to the velocity limit.
+
+use std::time::Duration;
+
+use nalgebra::{Isometry3, SVector};
+use vservo_messages::MAX_JOINTS;
+
+use crate::TruthSample;
+
+/// W = (X, Y, Z, φ, α, ψ) (cm, rad) as the object-in-camera transform.
+pub fn pose(w: &[f64; 6]) -> Isometry3<f64> {
+    vservo_math::pose::isometry_from_pose_vector(&SVector::<f64, 6>::from_column_slice(w))
+}
+
+/// How far an object-in-camera pose is from a goal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseError {
+    /// |t − t*| (cm).
+    pub translation_cm: f64,
+    /// Angle of R*ᵀ·R (rad).
+    pub rotation_rad: f64,
+}
+
+impl PoseError {
+    pub fn between(actual: &Isometry3<f64>, goal: &Isometry3<f64>) -> Self {
+        Self {
+            translation_cm: (actual.translation.vector - goal.translation.vector).norm(),
+            rotation_rad: goal.rotation.angle_to(&actual.rotation),
+        }
+    }
+
+    pub fn within(&self, tolerance: &PoseError) -> bool {
+        self.translation_cm <= tolerance.translation_cm
+            && self.rotation_rad <= tolerance.rotation_rad
+    }
+}
+
+/// The convergence criterion of the tests: 0.1 cm and 0.005 rad.
+pub const CONVERGED: PoseError = PoseError {
+    translation_cm: 0.1,
+    rotation_rad: 0.005,
+};
+
+/// Seconds between two truths (by the cell's deadlines, not by when they were received).
+pub fn seconds_between(a: &TruthSample, b: &TruthSample) -> f64 {
+    b.time_ns.saturating_sub(a.time_ns) as f64 * 1e-9
+}
+
+/// Time from the first of `truths` to the sample from which every later one is within
+/// `tolerance` of `goal`, if that holds for at least `hold` up to the last sample.
+pub fn settle_time(
+    truths: &[TruthSample],
+    goal: &Isometry3<f64>,
+    tolerance: &PoseError,
+    hold: Duration,
+) -> Option<Duration> {
+    let first = truths.first()?;
+    let last = truths.last()?;
+    let settled = match truths
+        .iter()
+        .rposition(|t| !PoseError::between(&t.object_in_camera, goal).within(tolerance))
+    {
+        Some(out) if out + 1 < truths.len() => out + 1,
+        Some(_) => return None,
+        None => 0,
+    };
+    let at = &truths[settled];
+    (seconds_between(at, last) >= hold.as_secs_f64())
+        .then(|| Duration::from_secs_f64(seconds_between(first, at)))
+}
+
+/// The error of the last truth to `goal`.
+pub fn final_error(truths: &[TruthSample], goal: &Isometry3<f64>) -> Option<PoseError> {
+    truths
+        .last()
+        .map(|t| PoseError::between(&t.object_in_camera, goal))
+}
+
+/// Joint velocities (rad/s) between successive truths, at the later one's time.
+pub fn joint_velocities(truths: &[TruthSample]) -> Vec<(u64, [f64; MAX_JOINTS])> {
+    truths
+        .windows(2)
+        .filter_map(|pair| {
+            let dt = seconds_between(&pair[0], &pair[1]);
+            (dt > 0.0).then(|| {
+                let mut v = [0.0; MAX_JOINTS];
+                for (i, v) in v.iter_mut().enumerate() {
+                    *v = (pair[1].joints[i] - pair[0].joints[i]) / dt;
+                }
+                (pair[1].time_ns, v)
+            })
+        })
+        .collect()
+}
+
+/// The largest joint speed (rad/s) of a velocity sample.
+pub fn speed(v: &[f64; MAX_JOINTS]) -> f64 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+/// How the arm came to rest after a stop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopFigures {
+    /// Joint velocities at the stop (the last sample before it).
+    pub initial: [f64; MAX_JOINTS],
+    /// Largest velocity against a joint's initial direction after the stop (rad/s) — among
+    /// joints that were moving faster than the noise.
+    pub largest_reversal: f64,
+    /// Time from the stop to the first sample after which every joint stays below the noise.
+    pub at_rest_after: Option<Duration>,
+    /// Time from the stop to the end of the samples.
+    pub observed: Duration,
+}
+
+/// Stop figures from truths spanning the stop (`stop_ns`: when it was commanded, on the
+/// truth clock); `noise` (rad/s) is what one count of jitter per period looks like.
+pub fn stop_figures(truths: &[TruthSample], stop_ns: u64, noise: f64) -> Option<StopFigures> {
+    let velocities = joint_velocities(truths);
+    let before = velocities.iter().rposition(|(t, _)| *t <= stop_ns)?;
+    let initial = velocities[before].1;
+    let after = &velocities[before + 1..];
+    let mut largest_reversal: f64 = 0.0;
+    for (_, v) in after {
+        for joint in 0..MAX_JOINTS {
+            if initial[joint].abs() > noise {
+                largest_reversal = largest_reversal.max(-initial[joint].signum() * v[joint]);
+            }
+        }
+    }
+    let moving = after.iter().rposition(|(_, v)| speed(v) > noise);
+    let at_rest_after = match moving {
+        Some(i) if i + 1 < after.len() => Some(after[i + 1].0),
+        Some(_) => None,
+        None => after.first().map(|(t, _)| *t),
+    }
+    .map(|t| Duration::from_nanos(t.saturating_sub(stop_ns)));
+    let observed = Duration::from_nanos(after.last().map_or(0, |(t, _)| t.saturating_sub(stop_ns)));
+    Some(StopFigures {
+        initial,
+        largest_reversal,
+        at_rest_after,
+        observed,
+    })
+}
+
+/// The largest joint step between successive truths as a fraction of what the velocity
+/// limit allows over that interval (1.0 = exactly the limit), with `quantum` (rad, the
+/// drives' count) allowed on top; and the index of the later truth.
+pub fn largest_step_ratio(
+    truths: &[TruthSample],
+    max_velocity: &[f64],
+    quantum: f64,
+) -> (f64, usize) {
+    let mut worst = (0.0, 0);
+    for (i, pair) in truths.windows(2).enumerate() {
+        let dt = seconds_between(&pair[0], &pair[1]);
+        for (joint, vmax) in max_velocity.iter().enumerate().take(MAX_JOINTS) {
+            let step = (pair[1].joints[joint] - pair[0].joints[joint]).abs();
+            let ratio = (step - quantum).max(0.0) / (vmax * dt);
+            if ratio > worst.0 {
+                worst = (ratio, i + 1);
+            }
+        }
+    }
+    worst
+}
+
+/// The largest joint displacement (rad) over `truths` from the first one.
+pub fn largest_displacement(truths: &[TruthSample]) -> f64 {
+    let Some(first) = truths.first() else {
+        return 0.0;
+    };
+    truths.iter().fold(0.0, |m, t| {
+        (0..MAX_JOINTS).fold(m, |m, j| m.max((t.joints[j] - first.joints[j]).abs()))
+    })
+}
+
+/// The camera's retreat: the largest object depth Z (cm) minus the start depth.
+pub fn retreat_cm(truths: &[TruthSample]) -> f64 {
+    let Some(first) = truths.first() else {
+        return 0.0;
+    };
+    let z0 = first.object_in_camera.translation.z;
+    truths
+        .iter()
+        .fold(0.0, |m, t| m.max(t.object_in_camera.translation.z - z0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Instant;
+
+    fn truth(ns: u64, z: f64, q0: f64) -> TruthSample {
+        let mut joints = [0.0; MAX_JOINTS];
+        joints[0] = q0;
+        TruthSample {
+            received: Instant::now(),
+            sequence: ns / 10_000_000,
+            time_ns: ns,
+            object_in_camera: pose(&[0.0, 0.0, z, 0.0, 0.0, 0.0]),
+            joints,
+        }
+    }
+
+    #[test]
+    fn settle_time_is_the_first_sample_of_the_final_stretch_within_tolerance() {
+        let goal = pose(&[0.0, 0.0, 30.0, 0.0, 0.0, 0.0]);
+        let truths: Vec<_> = (0..100)
+            .map(|k| truth(k * 10_000_000, if k < 40 { 31.0 } else { 30.05 }, 0.0))
+            .collect();
+        let settled = settle_time(&truths, &goal, &CONVERGED, Duration::from_millis(500)).unwrap();
+        assert_eq!(settled, Duration::from_millis(400));
+        assert!(settle_time(&truths, &goal, &CONVERGED, Duration::from_secs(1)).is_none());
+    }
+
+    #[test]
+    fn a_reversal_after_the_stop_is_measured() {
+        // q0 moves at +1 rad/s, stops, then comes back at 0.5 rad/s.
+        let mut q = 0.0;
+        let truths: Vec<_> = (0..40)
+            .map(|k| {
+                q += match k {
+                    0..10 => 0.01,
+                    10..20 => 0.0,
+                    _ if k < 25 => -0.005,
+                    _ => 0.0,
+                };
+                truth(k * 10_000_000, 30.0, q)
+            })
+            .collect();
+        let figures = stop_figures(&truths, 95_000_000, 0.002).unwrap();
+        assert!((figures.initial[0] - 1.0).abs() < 1e-9);
+        assert!((figures.largest_reversal - 0.5).abs() < 1e-9);
+        assert_eq!(figures.at_rest_after, Some(Duration::from_millis(155)));
+        let (ratio, _) = largest_step_ratio(&truths, &[0.5; 6], 0.0);
+        assert!((ratio - 2.0).abs() < 1e-9);
+        assert!((retreat_cm(&truths)).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,333 @@
+//! The simulated cell end to end, every process separate (`vservo up --sim` through the
+//! launcher library), each test in its own namespace on its own user-space CAN bus. Judged
+//! by the cell's ground truth (SIM_TRUTH: the drives' actual joints, the true object pose in
+//! the camera) and the joint driver's states — never by the controller's own estimates.
+//!
+//! Needs the process binaries: `cargo build --workspace --bins` (or `--release`, then run the
+//! tests with `--release` too). Figures are printed (`--nocapture`).
+
+use std::time::{Duration, Instant};
+
+use vservo_closed_loop_tests::analysis::{
+    CONVERGED, PoseError, final_error, joint_velocities, largest_displacement, largest_step_ratio,
+    pose, retreat_cm, settle_time, speed, stop_figures,
+};
+use vservo_closed_loop_tests::{Cell, CellSetup, monotonic_ns};
+use vservo_messages::JointStreamState;
+
+/// The chapter's start view (the shipped cell).
+const START: [f64; 6] = [0.0, 0.0, 30.0, 0.0, 0.0, 0.0];
+/// How long a pose must stay within [`CONVERGED`] to count as settled.
+const HOLD: Duration = Duration::from_secs(1);
+/// Time-out for a convergence (the laws settle in a few seconds at gain 5).
+const CONVERGE_TIMEOUT: Duration = Duration::from_secs(40);
+/// One drive count (100 000 counts/rad): the resolution of the truth's joint positions.
+const COUNT: f64 = 1e-5;
+/// Velocity noise of the truth's joints (rad/s): two counts per 10 ms period.
+const VELOCITY_NOISE: f64 = 2.0 * COUNT / 0.01;
+
+fn converge(cell: &Cell, goal: &[f64; 6], since: Instant, what: &str) -> Duration {
+    let goal_pose = pose(goal);
+    let result = cell.wait_for(what, CONVERGE_TIMEOUT, |record| {
+        settle_time(record.truths_since(since), &goal_pose, &CONVERGED, HOLD)
+    });
+    match result {
+        Ok(settled) => settled,
+        Err(error) => {
+            let record = cell.record().unwrap();
+            let last = final_error(record.truths_since(since), &goal_pose);
+            let status = cell.status().map(|s| s.to_string()).unwrap_or_default();
+            panic!("{what}: {error}; last true error {last:?}; controller {status}");
+        }
+    }
+}
+
+fn start_view_is(cell: &Cell, w0: &[f64; 6]) {
+    let first = cell
+        .wait_for("the first truth", Duration::from_secs(5), |r| {
+            r.last_truth().copied()
+        })
+        .unwrap();
+    let error = PoseError::between(&first.object_in_camera, &pose(w0));
+    assert!(error.within(&CONVERGED), "start view {error:?}");
+}
+
+fn converges_under(law: &str) {
+    let cell = Cell::up(&CellSetup::named(&format!("converge-{law}"))).unwrap();
+    start_view_is(&cell, &START);
+    let goal = cell.files().goal;
+    let since = Instant::now();
+    cell.ctl_until_accepted(&["start", "--law", law], Duration::from_secs(10))
+        .unwrap();
+    let settled = converge(&cell, &goal, since, &format!("{law} convergence"));
+    let record = cell.record().unwrap();
+    let error = final_error(record.truths_since(since), &pose(&goal)).unwrap();
+    println!(
+        "{law}: settled within {:.1} mm / {:.1} mrad after {:.2} s; final true error {:.3} mm, {:.3} mrad",
+        CONVERGED.translation_cm * 10.0,
+        CONVERGED.rotation_rad * 1e3,
+        settled.as_secs_f64(),
+        error.translation_cm * 10.0,
+        error.rotation_rad * 1e3
+    );
+    drop(record);
+    assert_eq!(cell.controller_state().unwrap(), "servoing");
+    cell.stop().unwrap();
+}
+
+#[test]
+fn pbvs_converges_to_the_general_motion_goal() {
+    converges_under("pbvs");
+}
+
+#[test]
+fn ibvs_converges_to_the_general_motion_goal() {
+    converges_under("ibvs");
+}
+
+#[test]
+fn hvs_converges_to_the_general_motion_goal() {
+    converges_under("hvs");
+}
+
+#[test]
+fn a_retarget_mid_run_converges_to_the_new_goal() {
+    let cell = Cell::up(&CellSetup::named("retarget")).unwrap();
+    let first_goal = pose(&cell.files().goal);
+    let since = Instant::now();
+    cell.ctl_until_accepted(&["start"], Duration::from_secs(10))
+        .unwrap();
+    // Mid-run: moving, and still far from the first goal.
+    cell.wait_for("motion", Duration::from_secs(10), |r| {
+        let truths = r.truths_since(since);
+        joint_velocities(&truths[truths.len().saturating_sub(3)..])
+            .last()
+            .filter(|(_, v)| speed(v) > 0.05)
+            .map(|_| ())
+    })
+    .unwrap();
+    std::thread::sleep(Duration::from_millis(200));
+    let at_retarget = {
+        let record = cell.record().unwrap();
+        PoseError::between(&record.last_truth().unwrap().object_in_camera, &first_goal)
+    };
+    assert!(
+        !at_retarget.within(&CONVERGED),
+        "already at the first goal: {at_retarget:?}"
+    );
+    let new_goal = [-1.0, 1.0, 33.0, 0.2, -0.15, 0.1];
+    let retargeted = Instant::now();
+    cell.ctl(&["retarget", "--pose", "-1.0,1.0,33.0,0.2,-0.15,0.1"])
+        .unwrap();
+    let settled = converge(&cell, &new_goal, retargeted, "convergence to the new goal");
+    println!(
+        "retarget at {:.2} s (error to the first goal {:.2} cm, {:.3} rad): settled on the new goal after {:.2} s",
+        retargeted.duration_since(since).as_secs_f64(),
+        at_retarget.translation_cm,
+        at_retarget.rotation_rad,
+        settled.as_secs_f64()
+    );
+    cell.stop().unwrap();
+}
+
+#[test]
+fn stop_brings_the_arm_to_rest_without_overshoot() {
+    let cell = Cell::up(&CellSetup::named("stop")).unwrap();
+    let accelerations = cell.files().controller_max_acceleration().unwrap();
+    let since = Instant::now();
+    cell.ctl_until_accepted(&["start", "--law", "pbvs"], Duration::from_secs(10))
+        .unwrap();
+    // Stop while the arm moves fast.
+    cell.wait_for("fast motion", Duration::from_secs(10), |r| {
+        let truths = r.truths_since(since);
+        joint_velocities(&truths[truths.len().saturating_sub(2)..])
+            .last()
+            .filter(|(_, v)| speed(v) > 0.1)
+            .map(|_| ())
+    })
+    .unwrap();
+    let stop_ns = monotonic_ns();
+    cell.ctl(&["stop"]).unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(cell.controller_state().unwrap(), "idle");
+    let record = cell.record().unwrap();
+    let figures = stop_figures(record.truths_since(since), stop_ns, VELOCITY_NOISE).unwrap();
+    // The controller's ramp: no joint decelerates faster than its limit, so the slowest
+    // joint needs |v0|/a; plus one frame for the command, one bus cycle, and the drives'
+    // position lag (20 ms: five time constants).
+    let ramp_s = figures
+        .initial
+        .iter()
+        .zip(&accelerations)
+        .map(|(v, a)| v.abs() / a)
+        .fold(0.0, f64::max);
+    let bound = Duration::from_secs_f64(ramp_s + 0.02 + 0.1 + 0.05);
+    println!(
+        "stop: from {:.3} rad/s (fastest joint), ramp bound {:.0} ms, at rest after {:?}, largest reversal {:.4} rad/s",
+        speed(&figures.initial),
+        bound.as_secs_f64() * 1e3,
+        figures.at_rest_after,
+        figures.largest_reversal
+    );
+    assert!(
+        figures.largest_reversal <= VELOCITY_NOISE,
+        "overshoot: a joint reversed at {:.4} rad/s",
+        figures.largest_reversal
+    );
+    let at_rest = figures.at_rest_after.expect("the arm never came to rest");
+    assert!(at_rest <= bound, "at rest after {at_rest:?} > {bound:?}");
+    drop(record);
+    cell.stop().unwrap();
+}
+
+/// Kills `victim` while servoing; the joint driver holds, then stops, within its `[stream]`
+/// cycles and without a jump; the launcher restarts the victim; nothing moves until `start`;
+/// then the cell converges.
+fn kill_while_servoing(victim: &str) {
+    let cell = Cell::up(&CellSetup::named(&format!("kill-{victim}"))).unwrap();
+    let limits = cell.files().joint_limits().unwrap();
+    let goal = cell.files().goal;
+    let since = Instant::now();
+    cell.ctl_until_accepted(&["start"], Duration::from_secs(10))
+        .unwrap();
+    cell.wait_for("motion", Duration::from_secs(10), |r| {
+        let truths = r.truths_since(since);
+        joint_velocities(&truths[truths.len().saturating_sub(2)..])
+            .last()
+            .filter(|(_, v)| speed(v) > 0.05)
+            .map(|_| ())
+    })
+    .unwrap();
+    let restarts_before = cell.restarts(victim).unwrap();
+    let killed_at = Instant::now();
+    let old_pid = cell.kill(victim).unwrap();
+
+    // Holding, then Stopped.
+    let (holding_at, stopped_at) = cell
+        .wait_for("Holding then Stopped", Duration::from_secs(5), |r| {
+            let states = r.states_since(killed_at);
+            let holding = states
+                .iter()
+                .position(|s| s.stream == Some(JointStreamState::Holding))?;
+            let stopped = states[holding..]
+                .iter()
+                .find(|s| s.stream == Some(JointStreamState::Stopped))?;
+            Some((states[holding].received, stopped.received))
+        })
+        .unwrap();
+    let new_pid = cell
+        .wait_for_restart(victim, old_pid, restarts_before, Duration::from_secs(15))
+        .unwrap();
+    // Quiet period after the restart, before `start`: nothing may move.
+    std::thread::sleep(Duration::from_millis(1500));
+    let restarted_at = Instant::now() - Duration::from_millis(1500);
+    {
+        let record = cell.record().unwrap();
+        let last_set_point = record
+            .setpoints
+            .iter()
+            .rev()
+            .find(|s| s.received < holding_at)
+            .map(|s| s.received)
+            .unwrap_or(killed_at);
+        let stale = Duration::from_secs_f64(f64::from(limits.stale_cycles) * limits.cycle_s);
+        let stop_after = Duration::from_secs_f64(limits.stop_after_ms / 1000.0);
+        // Slack: the recorder polls every 2 ms and the states come once per cycle.
+        let slack = Duration::from_millis(30);
+        let to_holding = holding_at.duration_since(last_set_point);
+        let to_stopped = stopped_at.duration_since(last_set_point);
+        let around_kill = record.truths_since(killed_at - Duration::from_millis(300));
+        let (step_ratio, _) = largest_step_ratio(around_kill, &limits.max_velocity, 2.0 * COUNT);
+        let quiet = record.truths_since(restarted_at);
+        let quiet_motion = largest_displacement(quiet);
+        println!(
+            "kill {victim}: last set point {:.0} ms after the kill; Holding after {:.0} ms, Stopped after {:.0} ms (configured {:.0} / {:.0} ms); largest step {:.2} × vmax·T; restarted as pid {new_pid}; motion before start {:.1e} rad",
+            last_set_point
+                .saturating_duration_since(killed_at)
+                .as_secs_f64()
+                * 1e3,
+            to_holding.as_secs_f64() * 1e3,
+            to_stopped.as_secs_f64() * 1e3,
+            stale.as_secs_f64() * 1e3,
+            (stale + stop_after).as_secs_f64() * 1e3,
+            step_ratio,
+            quiet_motion
+        );
+        assert!(to_holding <= stale + slack, "Holding after {to_holding:?}");
+        assert!(
+            to_stopped <= stale + stop_after + slack && to_stopped >= stale + stop_after - slack,
+            "Stopped after {to_stopped:?}"
+        );
+        assert!(
+            step_ratio <= 1.0,
+            "a joint stepped {step_ratio:.2} × vmax·T"
+        );
+        assert!(
+            quiet.len() > 100,
+            "only {} truths after the restart",
+            quiet.len()
+        );
+        assert!(
+            quiet_motion <= 2.0 * COUNT,
+            "moved {quiet_motion:.2e} rad before start"
+        );
+    }
+    assert!(!cell.has_ended());
+    let resumed = Instant::now();
+    cell.ctl_until_accepted(&["start"], Duration::from_secs(5))
+        .unwrap();
+    let settled = converge(&cell, &goal, resumed, "convergence after the restart");
+    println!(
+        "kill {victim}: converged {:.2} s after start",
+        settled.as_secs_f64()
+    );
+    cell.stop().unwrap();
+}
+
+#[test]
+fn killing_the_tracker_holds_stops_and_resumes_after_start() {
+    kill_while_servoing("tracker");
+}
+
+#[test]
+fn killing_the_controller_holds_stops_and_resumes_after_start() {
+    kill_while_servoing("controller");
+}
+
+/// Runs the retreat case (π/4 about the optical axis from 35 cm) under `law`; the camera's
+/// largest retreat (cm) and the settle time.
+fn retreat_under(law: &str) -> (f64, Duration) {
+    let start = [0.0, 0.0, 35.0, 0.0, 0.0, 0.0];
+    let goal = [0.0, 0.0, 35.0, std::f64::consts::FRAC_PI_4, 0.0, 0.0];
+    let name = format!("retreat-{law}");
+    let cell = Cell::up(&CellSetup {
+        name: &name,
+        start_object_in_camera: Some(start),
+        goal: Some(goal),
+    })
+    .unwrap();
+    start_view_is(&cell, &start);
+    let since = Instant::now();
+    cell.ctl_until_accepted(&["start", "--law", law], Duration::from_secs(10))
+        .unwrap();
+    let settled = converge(&cell, &goal, since, &format!("{law} retreat case"));
+    let retreat = retreat_cm(cell.record().unwrap().truths_since(since));
+    println!(
+        "retreat case, {law}: camera retreat {retreat:.3} cm, settled after {:.2} s",
+        settled.as_secs_f64()
+    );
+    cell.stop().unwrap();
+    (retreat, settled)
+}
+
+#[test]
+fn ibvs_retreats_along_the_optical_axis_in_the_retreat_case() {
+    let (ibvs, _) = retreat_under("ibvs");
+    let (pbvs, _) = retreat_under("pbvs");
+    let (hvs, _) = retreat_under("hvs");
+    println!("retreat (cm): ibvs {ibvs:.3}, pbvs {pbvs:.3}, hvs {hvs:.3}");
+    assert!(
+        ibvs > 2.0 * pbvs.max(hvs) && ibvs > 0.5,
+        "ibvs {ibvs:.3} cm, pbvs {pbvs:.3}, hvs {hvs:.3}"
+    );
+}
