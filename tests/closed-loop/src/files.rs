@@ -37,6 +37,8 @@ pub struct JointLimits {
     /// `[stream] stale_cycles`, `stop_after_ms`.
     pub stale_cycles: u32,
     pub stop_after_ms: f64,
+    /// `[timeouts] tpdo_window_ms`: how long after a SYNC the states are sampled at most.
+    pub tpdo_window_ms: f64,
 }
 
 /// The written files; dropping it removes the directory.
@@ -199,6 +201,8 @@ impl CellFiles {
                 as u32,
             stop_after_ms: number(stream.get("stop_after_ms"))
                 .ok_or_else(|| bad("stop_after_ms"))?,
+            tpdo_window_ms: number(table.get("timeouts").and_then(|t| t.get("tpdo_window_ms")))
+                .ok_or_else(|| bad("timeouts.tpdo_window_ms"))?,
         })
     }
 

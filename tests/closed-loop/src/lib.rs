@@ -85,7 +85,7 @@ pub fn monotonic_ns() -> u64 {
     now.tv_sec as u64 * 1_000_000_000 + now.tv_nsec as u64
 }
 
-/// Cells of this test binary running at once: `$VSERVO_CLOSED_LOOP_CELLS`, default 2. Each
+/// Cells of this test binary running at once: `$VSERVO_CLOSED_LOOP_CELLS`, default 1. Each
 /// cell is five processes on 100 Hz timers; more than a few at once on a small machine makes
 /// every one miss deadlines, which tests the machine instead of vservo.
 fn max_cells() -> usize {
@@ -93,7 +93,7 @@ fn max_cells() -> usize {
         .ok()
         .and_then(|n| n.parse().ok())
         .filter(|n| *n > 0)
-        .unwrap_or(2)
+        .unwrap_or(1)
 }
 
 static RUNNING_CELLS: Mutex<usize> = Mutex::new(0);

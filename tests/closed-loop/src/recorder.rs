@@ -37,6 +37,8 @@ pub struct StateSample {
 pub struct SetpointSample {
     pub received: Instant,
     pub sequence: u64,
+    /// When the controller published it (CLOCK_MONOTONIC, ns).
+    pub publish_time_ns: u64,
     pub increments: [f64; MAX_JOINTS],
 }
 
@@ -188,6 +190,7 @@ fn record_until(
             new.setpoints.push(SetpointSample {
                 received: Instant::now(),
                 sequence: s.setpoint_sequence,
+                publish_time_ns: s.publish_time_ns,
                 increments: s.increments,
             });
         }

@@ -35,9 +35,23 @@ fn converge(cell: &Cell, goal: &[f64; 6], since: Instant, what: &str) -> Duratio
         Ok(settled) => settled,
         Err(error) => {
             let record = cell.record().unwrap();
-            let last = final_error(record.truths_since(since), &goal_pose);
+            let truths = record.truths_since(since);
+            let last = final_error(truths, &goal_pose);
+            // The true error once a second: how the run went.
+            let history: Vec<String> = truths
+                .iter()
+                .step_by(100)
+                .map(|t| {
+                    let e = PoseError::between(&t.object_in_camera, &goal_pose);
+                    format!("{:.2} cm/{:.3} rad", e.translation_cm, e.rotation_rad)
+                })
+                .collect();
+            drop(record);
             let status = cell.status().map(|s| s.to_string()).unwrap_or_default();
-            panic!("{what}: {error}; last true error {last:?}; controller {status}");
+            panic!(
+                "{what}: {error}; last true error {last:?}; once a second: {}; controller {status}",
+                history.join(", ")
+            );
         }
     }
 }
@@ -146,35 +160,79 @@ fn stop_brings_the_arm_to_rest_without_overshoot() {
             .map(|_| ())
     })
     .unwrap();
-    let stop_ns = monotonic_ns();
+    let sent_ns = monotonic_ns();
     cell.ctl(&["stop"]).unwrap();
+    // Accepted: the controller's ramp has begun by now.
+    let accepted_ns = monotonic_ns();
     std::thread::sleep(Duration::from_millis(1500));
     assert_eq!(cell.controller_state().unwrap(), "idle");
     let record = cell.record().unwrap();
-    let figures = stop_figures(record.truths_since(since), stop_ns, VELOCITY_NOISE).unwrap();
-    // The controller's ramp: no joint decelerates faster than its limit, so the slowest
-    // joint needs |v0|/a; plus one frame for the command, one bus cycle, and the drives'
-    // position lag (20 ms: five time constants).
-    let ramp_s = figures
-        .initial
+    // Reversal from the velocities when the command was sent; rest counted from when it
+    // was accepted.
+    let figures = stop_figures(record.truths_since(since), sent_ns, VELOCITY_NOISE).unwrap();
+    let from_accept =
+        stop_figures(record.truths_since(since), accepted_ns, VELOCITY_NOISE).unwrap();
+    // The controller's ramp: it starts, somewhere between the command being sent and
+    // accepted, from the increment of that moment (v = Δq/T, the largest in that window:
+    // the arm may still accelerate until the controller sees the command); no joint
+    // decelerates faster than its limit, so the ramp lasts at most max |v_i|/a_i (+ one
+    // period, the ramp's last step) after the command was accepted. The arm is at rest
+    // after the ramp plus two bus cycles (set point to the driver, driver to the drives)
+    // and the drives' first-order lag (τ = servo_lag_s = 20 ms) decaying the velocity
+    // below the noise: τ·ln(v/noise).
+    let cycle_s = 0.01;
+    let lag_s = 0.02;
+    let setpoints = record.setpoints_since(since);
+    let mut commanded = [0.0_f64; 6];
+    for set_point in setpoints
+        .iter()
+        .filter(|s| s.publish_time_ns + 10_000_000 >= sent_ns && s.publish_time_ns <= accepted_ns)
+    {
+        for (v, d) in commanded.iter_mut().zip(&set_point.increments) {
+            *v = v.max(d.abs() / cycle_s);
+        }
+    }
+    let ramp_bound_s = commanded
         .iter()
         .zip(&accelerations)
-        .map(|(v, a)| v.abs() / a)
-        .fold(0.0, f64::max);
-    let bound = Duration::from_secs_f64(ramp_s + 0.02 + 0.1 + 0.05);
+        .map(|(v, a)| v / a)
+        .fold(0.0, f64::max)
+        + cycle_s;
+    let ramp_end_ns = setpoints
+        .iter()
+        .filter(|s| s.increments.iter().any(|d| *d != 0.0))
+        .map(|s| s.publish_time_ns)
+        .max()
+        .unwrap_or(accepted_ns);
+    let ramp_s = ramp_end_ns.saturating_sub(accepted_ns) as f64 * 1e-9;
+    let fastest = commanded.iter().fold(0.0, |m: f64, v| m.max(*v));
+    let lag_decay_s = lag_s * (fastest / VELOCITY_NOISE).max(1.0).ln();
+    let bound = Duration::from_secs_f64(ramp_bound_s + 2.0 * cycle_s + lag_decay_s);
     println!(
-        "stop: from {:.3} rad/s (fastest joint), ramp bound {:.0} ms, at rest after {:?}, largest reversal {:.4} rad/s",
+        "stop: commanded up to {fastest:.3} rad/s, actual {:.3} rad/s (fastest joint); the stop command took {:.1} ms; ramp {:.0} ms (bound {:.0}); at rest {:.0} ms after it was accepted (bound {:.0} ms: ramp + 2 cycles + lag {:.0}); largest reversal {:.4} rad/s",
         speed(&figures.initial),
+        (accepted_ns - sent_ns) as f64 * 1e-6,
+        ramp_s * 1e3,
+        ramp_bound_s * 1e3,
+        from_accept
+            .at_rest_after
+            .map_or(f64::NAN, |d| d.as_secs_f64() * 1e3),
         bound.as_secs_f64() * 1e3,
-        figures.at_rest_after,
+        lag_decay_s * 1e3,
         figures.largest_reversal
+    );
+    assert!(
+        ramp_s <= ramp_bound_s,
+        "ramp {ramp_s:.3} s > {ramp_bound_s:.3} s"
     );
     assert!(
         figures.largest_reversal <= VELOCITY_NOISE,
         "overshoot: a joint reversed at {:.4} rad/s",
         figures.largest_reversal
     );
-    let at_rest = figures.at_rest_after.expect("the arm never came to rest");
+    let at_rest = from_accept
+        .at_rest_after
+        .expect("the arm never came to rest");
     assert!(at_rest <= bound, "at rest after {at_rest:?} > {bound:?}");
     drop(record);
     cell.stop().unwrap();
@@ -212,7 +270,7 @@ fn kill_while_servoing(victim: &str) {
             let stopped = states[holding..]
                 .iter()
                 .find(|s| s.stream == Some(JointStreamState::Stopped))?;
-            Some((states[holding].received, stopped.received))
+            Some((states[holding], *stopped))
         })
         .unwrap();
     let new_pid = cell
@@ -223,19 +281,25 @@ fn kill_while_servoing(victim: &str) {
     let restarted_at = Instant::now() - Duration::from_millis(1500);
     {
         let record = cell.record().unwrap();
+        // On the processes' own clocks (CLOCK_MONOTONIC): the controller's publish time of
+        // the last set point, the joint driver's sample time of its states.
         let last_set_point = record
             .setpoints
             .iter()
             .rev()
-            .find(|s| s.received < holding_at)
-            .map(|s| s.received)
-            .unwrap_or(killed_at);
+            .find(|s| s.received < holding_at.received)
+            .expect("no set point before Holding");
         let stale = Duration::from_secs_f64(f64::from(limits.stale_cycles) * limits.cycle_s);
         let stop_after = Duration::from_secs_f64(limits.stop_after_ms / 1000.0);
-        // Slack: the recorder polls every 2 ms and the states come once per cycle.
-        let slack = Duration::from_millis(30);
-        let to_holding = holding_at.duration_since(last_set_point);
-        let to_stopped = stopped_at.duration_since(last_set_point);
+        let cycle = Duration::from_secs_f64(limits.cycle_s);
+        // The driver takes a set point at its next cycle (up to one cycle after it was
+        // published) and counts whole cycles from there; its states are sampled when the
+        // TPDOs of the cycle are in (within tpdo_window_ms), plus 5 ms of its own jitter.
+        let jitter = Duration::from_secs_f64(limits.tpdo_window_ms / 1000.0 + 0.005);
+        let since_set_point =
+            |ns: u64| Duration::from_nanos(ns.saturating_sub(last_set_point.publish_time_ns));
+        let to_holding = since_set_point(holding_at.sample_time_ns);
+        let to_stopped = since_set_point(stopped_at.sample_time_ns);
         let around_kill = record.truths_since(killed_at - Duration::from_millis(300));
         let (step_ratio, _) = largest_step_ratio(around_kill, &limits.max_velocity, 2.0 * COUNT);
         let quiet = record.truths_since(restarted_at);
@@ -243,6 +307,7 @@ fn kill_while_servoing(victim: &str) {
         println!(
             "kill {victim}: last set point {:.0} ms after the kill; Holding after {:.0} ms, Stopped after {:.0} ms (configured {:.0} / {:.0} ms); largest step {:.2} × vmax·T; restarted as pid {new_pid}; motion before start {:.1e} rad",
             last_set_point
+                .received
                 .saturating_duration_since(killed_at)
                 .as_secs_f64()
                 * 1e3,
@@ -253,9 +318,13 @@ fn kill_while_servoing(victim: &str) {
             step_ratio,
             quiet_motion
         );
-        assert!(to_holding <= stale + slack, "Holding after {to_holding:?}");
         assert!(
-            to_stopped <= stale + stop_after + slack && to_stopped >= stale + stop_after - slack,
+            to_holding + jitter >= stale && to_holding <= stale + cycle + jitter,
+            "Holding after {to_holding:?}"
+        );
+        assert!(
+            to_stopped + jitter >= stale + stop_after
+                && to_stopped <= stale + stop_after + cycle + jitter,
             "Stopped after {to_stopped:?}"
         );
         assert!(
