@@ -292,10 +292,12 @@ fn kill_while_servoing(victim: &str) {
         let stale = Duration::from_secs_f64(f64::from(limits.stale_cycles) * limits.cycle_s);
         let stop_after = Duration::from_secs_f64(limits.stop_after_ms / 1000.0);
         let cycle = Duration::from_secs_f64(limits.cycle_s);
-        // The driver takes a set point at its next cycle (up to one cycle after it was
-        // published) and counts whole cycles from there; its states are sampled when the
-        // TPDOs of the cycle are in (within tpdo_window_ms), plus 5 ms of its own jitter.
-        let jitter = Duration::from_secs_f64(limits.tpdo_window_ms / 1000.0 + 0.005);
+        // The driver drains its set points at the top of a cycle and then waits for the
+        // cycle's deadline, so a set point is taken one or two cycles after it was
+        // published, and whole cycles are counted from there; its states are sampled when
+        // the cycle's TPDOs are in (within tpdo_window_ms); 2 ms for scheduling jitter.
+        let pickup = cycle * 2;
+        let jitter = Duration::from_secs_f64(limits.tpdo_window_ms / 1000.0 + 0.002);
         let since_set_point =
             |ns: u64| Duration::from_nanos(ns.saturating_sub(last_set_point.publish_time_ns));
         let to_holding = since_set_point(holding_at.sample_time_ns);
@@ -319,12 +321,12 @@ fn kill_while_servoing(victim: &str) {
             quiet_motion
         );
         assert!(
-            to_holding + jitter >= stale && to_holding <= stale + cycle + jitter,
+            to_holding + jitter >= stale && to_holding <= stale + pickup + jitter,
             "Holding after {to_holding:?}"
         );
         assert!(
             to_stopped + jitter >= stale + stop_after
-                && to_stopped <= stale + stop_after + cycle + jitter,
+                && to_stopped <= stale + stop_after + pickup + jitter,
             "Stopped after {to_stopped:?}"
         );
         assert!(
