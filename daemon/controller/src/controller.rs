@@ -191,6 +191,8 @@ pub struct Controller {
     pose_error: [f64; 6],
     feature_error_norm: f64,
     setpoint_sequence: u64,
+    /// The servoing session of the set points (new at every `start`; 0 before the first).
+    session: u32,
     output: Output,
     report: SafetyReport,
     latency: [LatencyWindow; 3],
@@ -225,6 +227,7 @@ impl Controller {
             pose_error: [0.0; 6],
             feature_error_norm: 0.0,
             setpoint_sequence: 0,
+            session: 0,
             output: Output::default(),
             report: SafetyReport::default(),
             latency: Default::default(),
@@ -692,7 +695,7 @@ impl Controller {
             setpoint_sequence: self.setpoint_sequence,
             publish_time_ns: 0,
             count: dof as u32,
-            reserved: 0,
+            session: self.session,
             increments,
         };
         let mut screw = [0.0; 6];
@@ -813,6 +816,7 @@ impl Controller {
         self.q_command = self.measured_joints();
         self.previous = JointVector::zeros();
         self.task.reset();
+        self.session = new_session(self.session, now_ns);
         self.transition(
             ControllerState::Servoing,
             text(format_args!("operator start ({})", self.task.kind().name())),
@@ -1001,5 +1005,17 @@ impl Controller {
         if self.state != ControllerState::Fault {
             self.transition(ControllerState::Fault, reason);
         }
+    }
+}
+
+/// A session id for a `start` at `now_ns`: non-zero and different from `previous` (a
+/// restarted controller, which starts from 0, gets a different one from its predecessor's
+/// with overwhelming probability, since it derives from the clock).
+fn new_session(previous: u32, now_ns: u64) -> u32 {
+    let candidate = ((now_ns / 1_000) as u32).max(1);
+    if candidate == previous {
+        candidate.wrapping_add(1).max(1)
+    } else {
+        candidate
     }
 }

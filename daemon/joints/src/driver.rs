@@ -11,8 +11,11 @@ use crate::state::DriveState;
 /// One set point from the visual loop.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SetPoint {
-    /// Strictly increasing per stream; an old or repeated sequence is ignored.
+    /// Strictly increasing within a session; an old or repeated sequence is ignored.
     pub sequence: u64,
+    /// The controller's servoing session (0: none yet). A new non-zero session resumes a
+    /// stream that stopped stale; any new session restarts the sequence.
+    pub session: u32,
     /// CLOCK_MONOTONIC capture time of the originating camera frame.
     pub capture_time_ns: u64,
     /// Joint motion (rad) the visual loop wants over the next period, added to the goal.
@@ -98,6 +101,7 @@ pub struct JointDriver<T: CanTransport> {
     master: Master<T>,
     pending: Option<SetPoint>,
     last_sequence: Option<u64>,
+    session: u32,
     goal: [f64; MAX_JOINTS],
     stream: StreamState,
     cycles_since_set_point: u64,
@@ -129,6 +133,7 @@ impl<T: CanTransport> JointDriver<T> {
             master,
             pending: None,
             last_sequence: None,
+            session: 0,
             goal: [0.0; MAX_JOINTS],
             stream: StreamState::Waiting,
             cycles_since_set_point: 0,
@@ -149,6 +154,21 @@ impl<T: CanTransport> JointDriver<T> {
 
     /// Offers a set point; the newest one wins at the next cycle.
     pub fn submit(&mut self, set_point: SetPoint) {
+        if set_point.session != self.session {
+            // A new session: its sequence starts afresh; after a stale stop only an operator
+            // `start` (a non-zero session) re-arms the stream.
+            tracing::info!(
+                from = self.session,
+                to = set_point.session,
+                "new set-point session"
+            );
+            self.session = set_point.session;
+            self.last_sequence = None;
+            self.pending = None;
+            if set_point.session != 0 {
+                self.resume();
+            }
+        }
         let newer = |last: Option<u64>| last.is_none_or(|l| set_point.sequence > l);
         if newer(self.last_sequence) && newer(self.pending.map(|p| p.sequence)) {
             self.pending = Some(set_point);

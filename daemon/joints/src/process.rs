@@ -302,6 +302,7 @@ pub fn run_driver<T: CanTransport>(
                 increments[..used].copy_from_slice(&set_point.increments[..used]);
                 driver.submit(SetPoint {
                     sequence: set_point.setpoint_sequence,
+                    session: set_point.session,
                     capture_time_ns: set_point.stamp.capture_time_ns,
                     increments,
                 });

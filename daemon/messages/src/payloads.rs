@@ -203,7 +203,11 @@ pub struct JointSetpoint {
     pub publish_time_ns: u64,
     /// Joints in use.
     pub count: u32,
-    pub reserved: u32,
+    /// The servoing session: a new non-zero value at every operator `start`, 0 before the
+    /// first. A joint driver that stopped on a stale stream accepts set points again only
+    /// from a new non-zero session, so motion resumes only after `start`; a new session
+    /// also restarts `setpoint_sequence` (a restarted controller counts from 1 again).
+    pub session: u32,
     /// Increments for this cycle (rad for revolute, cm for prismatic joints).
     pub increments: [f64; MAX_JOINTS],
 }

@@ -147,6 +147,7 @@ pub fn follows_a_trajectory<T: CanTransport + Send + 'static>(
             }
             let capture_time_ns = driver.now_ns();
             driver.submit(SetPoint {
+                session: 0,
                 sequence,
                 capture_time_ns,
                 increments,
@@ -203,6 +204,7 @@ pub fn track<T: CanTransport>(
     }
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
+        session: 0,
         sequence: states.last_sequence.map_or(1, |s| s + 1),
         capture_time_ns,
         increments,
@@ -429,6 +431,7 @@ pub fn drives_stop_when_the_master_falls_silent<T: CanTransport + Send + 'static
     increments.fill(0.2);
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
+        session: 0,
         sequence: 1,
         capture_time_ns,
         increments,
@@ -496,6 +499,7 @@ pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'stati
             increments[joint] = increment(joint);
         }
         driver.submit(SetPoint {
+            session: 0,
             sequence,
             capture_time_ns,
             increments,
@@ -534,6 +538,7 @@ pub fn a_hold_drops_the_rest_of_the_goal<T: CanTransport + Send + 'static>(
     increments[0] = 2.0; // far more than the stale limit's cycles can cover
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
+        session: 0,
         sequence: 1,
         capture_time_ns,
         increments,
@@ -574,6 +579,7 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     increments[0] = 1.0;
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
+        session: 0,
         sequence: 7,
         capture_time_ns,
         increments,
@@ -603,6 +609,7 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     assert_eq!(velocity, 0.0, "stopped");
     let held = driver.states().commanded[0];
     driver.submit(SetPoint {
+        session: 0,
         sequence: 8,
         capture_time_ns,
         increments,
@@ -613,6 +620,7 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     assert_eq!(driver.states().commanded[0], held, "ignored while stopped");
     driver.resume();
     driver.submit(SetPoint {
+        session: 0,
         sequence: 9,
         capture_time_ns,
         increments,
