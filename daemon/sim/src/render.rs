@@ -31,6 +31,9 @@ use vservo_math::circle::{Circle, image_of_circle};
 const SUBLEVELS: f64 = 16.0;
 /// Points sampled on each circle to bound its (distorted) image.
 const BOUND_SAMPLES: usize = 48;
+/// Standard deviations of the edge response beyond which a pixel counts as fully in or out
+/// (Φ(−5) ≈ 3e-7).
+const SATURATED_SIGMAS: f64 = 5.0;
 
 /// How the scene looks. Grey levels are 0..255.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
@@ -141,6 +144,10 @@ pub struct Renderer {
     background: Vec<u16>,
     /// Ideal normalised coordinates of every pixel centre.
     undistorted: Vec<[f64; 2]>,
+    /// ∂(x, y)/∂(u, v) at every pixel centre (the inverse distortion Jacobian times the
+    /// pixel scale), transposed: it turns an edge gradient w.r.t. (x, y) into one w.r.t.
+    /// (u, v). Made once, so that no frame inverts a 2×2 per pixel.
+    gradient_to_pixels: Vec<Matrix2<f64>>,
     /// Noise samples, 1/16 grey levels.
     noise: Vec<i16>,
     rng_state: u64,
@@ -201,6 +208,8 @@ impl Renderer {
         let (width, height) = (w as usize, h as usize);
         let mut background = Vec::with_capacity(width * height);
         let mut undistorted = Vec::with_capacity(width * height);
+        let mut gradient_to_pixels = Vec::with_capacity(width * height);
+        let pixel_scale = Matrix2::new(1.0 / camera.fx(), 0.0, 0.0, 1.0 / camera.fy());
         let [u0, v0] = camera.intrinsics.principal_point;
         let [gu, gv] = config.illumination_gradient;
         for v in 0..height {
@@ -213,6 +222,17 @@ impl Renderer {
                 let xd = Vector2::new((u as f64 - u0) / camera.fx(), (v as f64 - v0) / camera.fy());
                 let x = camera.distortion.remove(&xd);
                 undistorted.push([x.x, x.y]);
+                let ideal_from_pixel = if camera.distortion.is_zero() {
+                    pixel_scale
+                } else {
+                    camera
+                        .distortion
+                        .jacobian(&x)
+                        .try_inverse()
+                        .unwrap_or_else(Matrix2::identity)
+                        * pixel_scale
+                };
+                gradient_to_pixels.push(ideal_from_pixel.transpose());
             }
         }
         // Enough samples that consecutive frames read far-apart parts of the table.
@@ -241,6 +261,7 @@ impl Renderer {
             height,
             background,
             undistorted,
+            gradient_to_pixels,
             noise,
             rng_state: config.seed ^ 0x9E37_79B9_7F4A_7C15,
             plate_frame: None,
@@ -361,10 +382,13 @@ impl Renderer {
         let c = pose * circle.centre;
         let (mut lo, mut hi) = (Vector2::repeat(f64::MAX), Vector2::repeat(f64::MIN));
         let mut mean_radius = 0.0;
-        for k in 0..BOUND_SAMPLES {
+        let mut edge = [(Vector2::zeros(), 0usize); BOUND_SAMPLES];
+        for (k, edge) in edge.iter_mut().enumerate() {
             let t = k as f64 / BOUND_SAMPLES as f64 * std::f64::consts::TAU;
             let p = c + circle.radius * (t.cos() * e1 + t.sin() * e2);
-            let uv = cam.pixel_from_normalised(&Vector2::new(p.x / p.z, p.y / p.z));
+            let ideal = Vector2::new(p.x / p.z, p.y / p.z);
+            let uv = cam.pixel_from_normalised(&ideal);
+            *edge = (ideal, self.nearest_pixel(&uv));
             lo = lo.inf(&uv.coords);
             hi = hi.sup(&uv.coords);
             mean_radius += (uv - truth.centre_px).norm() / BOUND_SAMPLES as f64;
@@ -394,34 +418,37 @@ impl Renderer {
         let m = image.image_to_plane;
         let r = circle.radius;
         let darkening = 1.0 - self.config.hole_albedo;
-        let pixel_scale = Matrix2::new(1.0 / cam.fx(), 0.0, 0.0, 1.0 / cam.fy());
-        let distorted = !cam.distortion.is_zero();
+        // Plate units per pixel across the edge, at most (from the edge's own samples; 1.25
+        // for the change of scale over the band): pixels farther than the response's reach
+        // from the edge are 0 or 1 and skip the per-pixel edge geometry.
+        let mut steepest = f64::MAX;
+        for (ideal, p) in &edge {
+            let g =
+                ideal_gradient(&m, ideal.x, ideal.y).map(|(_, g)| self.gradient_to_pixels[*p] * g);
+            steepest = steepest.min(g.map_or(f64::MAX, |g| g.norm()));
+        }
+        let reach_px = if edge_sigma > 0.0 {
+            SATURATED_SIGMAS * edge_sigma + curvature_shift
+        } else {
+            1.0
+        };
+        let reach = 1.25 * reach_px / steepest.max(f64::MIN_POSITIVE);
+        let band = [(r - reach).max(0.0).powi(2), (r + reach).powi(2)];
         let (mut sum, mut sum_u, mut sum_v) = (0.0, 0.0, 0.0);
         for v in v_lo..=v_hi {
             for u in u_lo..=u_hi {
                 let p = v * self.width + u;
                 let [x, y] = self.undistorted[p];
-                let coverage = hole_coverage(&m, r, x, y, edge_sigma, curvature_shift, |gx, gy| {
-                    // ∇ρ w.r.t. (u, v): through the undistortion and the pixel scale.
-                    let g = Vector2::new(gx, gy);
-                    let duv = if distorted {
-                        cam.distortion
-                            .jacobian(&Vector2::new(x, y))
-                            .try_inverse()
-                            .unwrap_or_else(Matrix2::identity)
-                            * pixel_scale
-                    } else {
-                        pixel_scale
-                    };
-                    duv.transpose() * g
-                });
+                let to_pixels = &self.gradient_to_pixels[p];
+                let coverage =
+                    hole_coverage(&m, r, band, x, y, edge_sigma, curvature_shift, to_pixels);
                 if coverage <= 0.0 {
                     continue;
                 }
                 sum += coverage;
                 sum_u += coverage * u as f64;
                 sum_v += coverage * v as f64;
-                let bg = self.background[p] as f64 * self.surface(x, y);
+                let bg = self.background[p] as f64 * self.surface(p);
                 let level = (bg * (1.0 - coverage * darkening)).round() as i32;
                 let value = to_grey(level + self.noise[offset + p] as i32);
                 let out = &mut frame[v * stride + u];
@@ -438,12 +465,19 @@ impl Renderer {
         truth
     }
 
+    /// Index of the pixel nearest to `uv`, clamped to the image.
+    fn nearest_pixel(&self, uv: &Point2<f64>) -> usize {
+        let u = uv.x.round().clamp(0.0, (self.width - 1) as f64) as usize;
+        let v = uv.y.round().clamp(0.0, (self.height - 1) as f64) as usize;
+        v * self.width + u
+    }
+
     /// Brightness factor of the surface at a pixel: the plate's, blended at its edges.
     #[inline]
-    fn surface(&self, x: f64, y: f64) -> f64 {
+    fn surface(&self, p: usize) -> f64 {
         match (self.config.plate, self.plate_frame) {
             (Some(plate), Some((m, band))) => {
-                let c = self.plate_coverage(&plate, &m, band, x, y);
+                let c = self.plate_coverage(&plate, &m, band, p);
                 1.0 + c * (plate.brightness - 1.0)
             }
             _ => 1.0,
@@ -452,7 +486,8 @@ impl Renderer {
 
     /// Coverage of a pixel by the plate: 1 or 0 away from its edges, the edge response of the
     /// nearest edge near them (corner pixels take the nearer edge's).
-    fn plate_coverage(&self, plate: &Plate, m: &Matrix3<f64>, band: f64, x: f64, y: f64) -> f64 {
+    fn plate_coverage(&self, plate: &Plate, m: &Matrix3<f64>, band: f64, p: usize) -> f64 {
+        let [x, y] = self.undistorted[p];
         let q = m * Vector3::new(x, y, 1.0);
         if q.z <= 0.0 {
             return 0.0;
@@ -476,18 +511,7 @@ impl Renderer {
         let coord = if row == 0 { q.x } else { q.y };
         let gx = -sign * (m[(row, 0)] * q.z - coord * m[(2, 0)]) * iz2;
         let gy = -sign * (m[(row, 1)] * q.z - coord * m[(2, 1)]) * iz2;
-        let cam = &self.camera;
-        let pixel_scale = Matrix2::new(1.0 / cam.fx(), 0.0, 0.0, 1.0 / cam.fy());
-        let duv = if cam.distortion.is_zero() {
-            pixel_scale
-        } else {
-            cam.distortion
-                .jacobian(&Vector2::new(x, y))
-                .try_inverse()
-                .unwrap_or_else(Matrix2::identity)
-                * pixel_scale
-        };
-        let g = duv.transpose() * Vector2::new(gx, gy);
+        let g = self.gradient_to_pixels[p] * Vector2::new(gx, gy);
         let norm = g.norm();
         if norm <= 0.0 {
             return if nearest > 0.0 { 1.0 } else { 0.0 };
@@ -561,8 +585,7 @@ impl Renderer {
         for v in v_lo..=v_hi {
             for u in u_lo..=u_hi {
                 let p = v * self.width + u;
-                let [x, y] = self.undistorted[p];
-                let c = self.plate_coverage(&plate, &m, band, x, y);
+                let c = self.plate_coverage(&plate, &m, band, p);
                 if c <= 0.0 {
                     continue;
                 }
@@ -591,37 +614,62 @@ fn to_grey(sublevels: i32) -> u8 {
     ((sublevels + 8) >> 4).clamp(0, 255) as u8
 }
 
-/// Coverage in [0, 1] of the pixel whose centre has ideal normalised coordinates `(x, y)` by
-/// the hole of radius `r` whose plane coordinates are `m·(x, y, 1)`. `to_pixels` turns the
-/// gradient of ρ w.r.t. (x, y) into the gradient w.r.t. (u, v).
+/// ρ (the plate distance from the hole's centre) at ideal normalised `(x, y)` through the
+/// image-to-plate map `m`, and its gradient w.r.t. (x, y); none behind the plane.
 #[inline]
-fn hole_coverage(
-    m: &Matrix3<f64>,
-    r: f64,
-    x: f64,
-    y: f64,
-    edge_sigma: f64,
-    curvature_shift: f64,
-    to_pixels: impl Fn(f64, f64) -> Vector2<f64>,
-) -> f64 {
+fn ideal_gradient(m: &Matrix3<f64>, x: f64, y: f64) -> Option<(f64, Vector2<f64>)> {
     let q = m * Vector3::new(x, y, 1.0);
     if q.z <= 0.0 {
-        return 0.0;
+        return None;
     }
     let (a, b) = (q.x / q.z, q.y / q.z);
-    let rho = a.hypot(b);
-    if rho < 0.5 * r {
-        return 1.0;
-    }
+    let rho = (a * a + b * b).sqrt();
     // ∂(a, b)/∂(x, y) of the projective map, then ∂ρ.
     let iz2 = 1.0 / (q.z * q.z);
     let da_dx = (m[(0, 0)] * q.z - q.x * m[(2, 0)]) * iz2;
     let db_dx = (m[(1, 0)] * q.z - q.y * m[(2, 0)]) * iz2;
     let da_dy = (m[(0, 1)] * q.z - q.x * m[(2, 1)]) * iz2;
     let db_dy = (m[(1, 1)] * q.z - q.y * m[(2, 1)]) * iz2;
-    let gx = (a * da_dx + b * db_dx) / rho;
-    let gy = (a * da_dy + b * db_dy) / rho;
-    let g = to_pixels(gx, gy);
+    let gradient = if rho > 0.0 {
+        Vector2::new(a * da_dx + b * db_dx, a * da_dy + b * db_dy) / rho
+    } else {
+        Vector2::zeros()
+    };
+    Some((rho, gradient))
+}
+
+/// Coverage in [0, 1] of the pixel whose centre has ideal normalised coordinates `(x, y)` by
+/// the hole of radius `r` whose plane coordinates are `m·(x, y, 1)`. Inside ρ² < `band[0]`
+/// the pixel is covered, beyond ρ² > `band[1]` it is not (no division: compared as
+/// q_x² + q_y² against band·q_z²). `to_pixels` turns the gradient of ρ w.r.t. (x, y) into
+/// the gradient w.r.t. (u, v).
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn hole_coverage(
+    m: &Matrix3<f64>,
+    r: f64,
+    band: [f64; 2],
+    x: f64,
+    y: f64,
+    edge_sigma: f64,
+    curvature_shift: f64,
+    to_pixels: &Matrix2<f64>,
+) -> f64 {
+    let q = m * Vector3::new(x, y, 1.0);
+    if q.z <= 0.0 {
+        return 0.0;
+    }
+    let (radial2, depth2) = (q.x * q.x + q.y * q.y, q.z * q.z);
+    if radial2 < band[0] * depth2 {
+        return 1.0;
+    }
+    if radial2 > band[1] * depth2 {
+        return 0.0;
+    }
+    let Some((rho, gradient)) = ideal_gradient(m, x, y) else {
+        return 0.0;
+    };
+    let g = to_pixels * gradient;
     let norm = g.norm();
     if norm <= 0.0 {
         return if rho < r { 1.0 } else { 0.0 };
@@ -629,7 +677,16 @@ fn hole_coverage(
     // Signed distance to the edge in pixels, positive inside.
     let d = (r - rho) / norm;
     if edge_sigma > 0.0 {
-        gaussian_cdf((d - curvature_shift) / edge_sigma)
+        let z = (d - curvature_shift) / edge_sigma;
+        // Beyond SATURATED_SIGMAS the response is 0 or 1 to within 3e-7: less than 1e-3 of a
+        // sub-level, so no grey level changes.
+        if z > SATURATED_SIGMAS {
+            1.0
+        } else if z < -SATURATED_SIGMAS {
+            0.0
+        } else {
+            gaussian_cdf(z)
+        }
     } else {
         box_coverage(d, g.x.abs() / norm, g.y.abs() / norm)
     }
