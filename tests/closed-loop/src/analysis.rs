@@ -188,6 +188,40 @@ pub fn retreat_cm(truths: &[TruthSample]) -> f64 {
         .fold(0.0, |m, t| m.max(t.object_in_camera.translation.z - z0))
 }
 
+/// How a path of joint positions approaches a goal, by the largest joint distance to it
+/// (rad, the max over joints): at the first and the last position, and the largest amount
+/// by which it rose above its smallest value so far (moving away from the goal).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Approach {
+    pub start: f64,
+    pub end: f64,
+    pub largest_retreat: f64,
+}
+
+/// [`Approach`] of `path` (joint positions, rad) towards `goal`; `None` for an empty path.
+pub fn approach<'a>(path: impl IntoIterator<Item = &'a [f64]>, goal: &[f64]) -> Option<Approach> {
+    let distance = |q: &[f64]| {
+        q.iter()
+            .zip(goal)
+            .fold(0.0, |m: f64, (q, g)| m.max((q - g).abs()))
+    };
+    let mut path = path.into_iter();
+    let start = distance(path.next()?);
+    let mut figures = Approach {
+        start,
+        end: start,
+        largest_retreat: 0.0,
+    };
+    let mut closest = start;
+    for q in path {
+        let d = distance(q);
+        closest = closest.min(d);
+        figures.largest_retreat = figures.largest_retreat.max(d - closest);
+        figures.end = d;
+    }
+    Some(figures)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,5 +272,19 @@ mod tests {
         let (ratio, _) = largest_step_ratio(&truths, &[0.5; 6], 0.0);
         assert!((ratio - 2.0).abs() < 1e-9);
         assert!((retreat_cm(&truths)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_approach_measures_the_distance_left_and_any_move_away() {
+        let goal = [1.0, 0.0];
+        let path = [[0.0, 0.0], [0.5, 0.1], [0.6, 0.3], [0.9, 0.05], [1.0, 0.0]];
+        let figures = approach(path.iter().map(|q| &q[..]), &goal).unwrap();
+        assert_eq!(figures.start, 1.0);
+        assert_eq!(figures.end, 0.0);
+        // 0.5 away, then 0.4 (joint 0) — closer; then 0.3 (joint 1) and 0.1: never back.
+        assert!(figures.largest_retreat.abs() < 1e-12);
+        let back = [[0.0, 0.0], [0.8, 0.0], [0.5, 0.0], [1.0, 0.0]];
+        let figures = approach(back.iter().map(|q| &q[..]), &goal).unwrap();
+        assert!((figures.largest_retreat - 0.3).abs() < 1e-12);
     }
 }

@@ -1,11 +1,25 @@
 //! Per-test copies of the shipped configuration: the whole `config/` tree copied into a
 //! temporary directory (so every relative path in it still resolves), then the cell file and
-//! the joints-sim file moved onto a private user-space bus, and the start view and goal set
-//! when a test asks for them. Every other value stays as shipped.
+//! the joints-sim file moved onto the test's bus (a private user-space bus, or a SocketCAN
+//! interface such as `vcan0`), and what a test asks for: the start view and goal, the whole
+//! cell at another rate, time-outs that ride through a slow machine's stalls. Every other
+//! value stays as shipped.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use crate::{HarnessError, workspace_root};
+
+/// The CAN bus between the joint driver and the cell's simulated amplifiers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellBus<'a> {
+    /// A shared-memory user-space bus of the test's own (`user:clt-<pid>-<name>`): tests run
+    /// side by side.
+    PrivateUserBus,
+    /// A SocketCAN interface (`vcan0`): the kernel's bus, visible to `candump`. One cell at
+    /// a time per interface.
+    SocketCan(&'a str),
+}
 
 /// What a test changes in the shipped configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -17,6 +31,15 @@ pub struct CellSetup<'a> {
     pub start_object_in_camera: Option<[f64; 6]>,
     /// The controller's goal at start-up (controller `goal.pose`); `None`: as shipped.
     pub goal: Option<[f64; 6]>,
+    pub bus: CellBus<'a>,
+    /// The rate of the whole cell (truth, frames, tracker and control period, bus cycle);
+    /// `None`: as shipped (100 Hz). See [`CellFiles::write`] for what is scaled.
+    pub rate_hz: Option<f64>,
+    /// The longest stall of a process the cell must ride through (a TCG guest stalls for
+    /// 70–150 ms now and then); `None`: the shipped time-outs. See [`CellFiles::write`].
+    pub stall_tolerance: Option<Duration>,
+    /// Where the process binaries are; `None`: [`crate::bin_dir`].
+    pub bin_dir: Option<&'a Path>,
 }
 
 impl<'a> CellSetup<'a> {
@@ -25,6 +48,10 @@ impl<'a> CellSetup<'a> {
             name,
             start_object_in_camera: None,
             goal: None,
+            bus: CellBus::PrivateUserBus,
+            rate_hz: None,
+            stall_tolerance: None,
+            bin_dir: None,
         }
     }
 }
@@ -47,10 +74,14 @@ pub struct CellFiles {
     pub dir: PathBuf,
     pub vservo_toml: PathBuf,
     pub namespace: String,
-    /// `user:<name>`.
+    /// The amplifiers' interface as written: `user:<name>` or the SocketCAN name.
     pub bus: String,
     /// The goal the controller starts with (as written).
     pub goal: [f64; 6],
+    /// The cell's rate as written (Hz).
+    pub rate_hz: f64,
+    /// Where the launcher takes the process binaries from.
+    pub bin_dir: PathBuf,
     pub controller_toml: PathBuf,
     pub joints_toml: PathBuf,
 }
@@ -77,20 +108,21 @@ fn copy_tree(from: &Path, to: &Path) -> Result<(), HarnessError> {
     Ok(())
 }
 
+fn bad(path: &Path, message: impl Into<String>) -> HarnessError {
+    HarnessError::Toml {
+        path: path.to_owned(),
+        message: message.into(),
+    }
+}
+
 fn read_table(path: &Path) -> Result<toml::Table, HarnessError> {
     let text = std::fs::read_to_string(path).map_err(io(path))?;
     text.parse()
-        .map_err(|error: toml::de::Error| HarnessError::Toml {
-            path: path.to_owned(),
-            message: error.to_string(),
-        })
+        .map_err(|error: toml::de::Error| bad(path, error.to_string()))
 }
 
 fn write_table(path: &Path, table: &toml::Table) -> Result<(), HarnessError> {
-    let text = toml::to_string(table).map_err(|error| HarnessError::Toml {
-        path: path.to_owned(),
-        message: error.to_string(),
-    })?;
+    let text = toml::to_string(table).map_err(|error| bad(path, error.to_string()))?;
     std::fs::write(path, text).map_err(io(path))
 }
 
@@ -104,6 +136,76 @@ fn set(table: &mut toml::Table, section: &str, key: &str, value: toml::Value) {
     }
 }
 
+fn as_number(value: &toml::Value) -> Option<f64> {
+    value
+        .as_float()
+        .or_else(|| value.as_integer().map(|i| i as f64))
+}
+
+/// The table at `section` (`""`: the file's top level).
+fn section_mut<'t>(table: &'t mut toml::Table, section: &str) -> Option<&'t mut toml::Table> {
+    if section.is_empty() {
+        Some(table)
+    } else {
+        table.get_mut(section)?.as_table_mut()
+    }
+}
+
+/// `table[section][key]` through `change` (the old number to the new one), written back as
+/// an integer if it was one. A missing key is left missing (its default follows the other
+/// keys); `Ok(false)` then.
+fn update(
+    path: &Path,
+    table: &mut toml::Table,
+    section: &str,
+    key: &str,
+    change: impl FnOnce(f64) -> f64,
+) -> Result<bool, HarnessError> {
+    let Some(value) = section_mut(table, section).and_then(|s| s.get_mut(key)) else {
+        return Ok(false);
+    };
+    let old =
+        as_number(value).ok_or_else(|| bad(path, format!("{section}.{key} is not a number")))?;
+    let new = change(old);
+    *value = if value.is_integer() {
+        let rounded = new.round();
+        if (rounded - new).abs() > 1e-9 {
+            return Err(bad(
+                path,
+                format!("{section}.{key} = {old} cannot become the whole number {new}"),
+            ));
+        }
+        toml::Value::Integer(rounded as i64)
+    } else {
+        toml::Value::Float(new)
+    };
+    Ok(true)
+}
+
+/// As [`update`], for a key the file must have.
+fn update_required(
+    path: &Path,
+    table: &mut toml::Table,
+    section: &str,
+    key: &str,
+    change: impl FnOnce(f64) -> f64,
+) -> Result<(), HarnessError> {
+    if update(path, table, section, key, change)? {
+        Ok(())
+    } else {
+        Err(bad(path, format!("{section}.{key} is missing")))
+    }
+}
+
+fn number_at(table: &toml::Table, section: &str, key: &str) -> Option<f64> {
+    let section = if section.is_empty() {
+        table
+    } else {
+        table.get(section)?.as_table()?
+    };
+    as_number(section.get(key)?)
+}
+
 fn array(values: &[f64; 6]) -> toml::Value {
     toml::Value::Array(values.iter().map(|v| toml::Value::Float(*v)).collect())
 }
@@ -112,15 +214,34 @@ fn floats(value: Option<&toml::Value>) -> Option<[f64; 6]> {
     let items = value?.as_array()?;
     let mut out = [0.0; 6];
     for (slot, item) in out.iter_mut().zip(items) {
-        *slot = item
-            .as_float()
-            .or_else(|| item.as_integer().map(|i| i as f64))?;
+        *slot = as_number(item)?;
     }
     (items.len() == 6).then_some(out)
 }
 
+/// Readiness and stop time-outs of the launcher on a machine that stalls: bringing six
+/// drives up over SDO and the first frames take seconds under TCG.
+const SLOW_READY_TIMEOUT_S: f64 = 60.0;
+const SLOW_STOP_TIMEOUT_S: f64 = 20.0;
+
 impl CellFiles {
-    /// Copies `config/` into `$TMPDIR/vservo-closed-loop-<pid>-<name>` and applies `setup`.
+    /// Copies `config/` into `$TMPDIR/vservo-closed-loop-<pid>-<name>` and applies `setup`:
+    ///
+    /// - the bus: cell `cell.interface` and joints-sim `bus.interface`;
+    /// - `rate_hz` (a factor k = shipped rate / new rate): cell `rate_hz`, camera-sim
+    ///   `sim.frames_per_second`, tracker `tracker.period_s`, controller `loop.period_s`, the
+    ///   joints file's `cycle_ms` and its `stream.fallback_grace_us`/`min_sync_spacing_us`
+    ///   (× k); the tracker's `window.margin_px` and `coast_growth_px` (× k: image motion
+    ///   the prediction misses over one frame, which grows with the period). Counts
+    ///   of cycles and periods (`stale_cycles`, `stale_periods`, `coast_frames`) stay, so
+    ///   their durations scale too;
+    /// - `stall_tolerance` S: every supervision time-out a stall of S would trip is raised to
+    ///   cover it — heartbeat consumers, `missing_tpdo_cycles`, each joint's
+    ///   `following_error_timeout_ms`, the bring-up SDO and transition time-outs, the stale
+    ///   stream (`stale_cycles`, `stop_after_ms`), the controller's `stale_periods`, the
+    ///   camera's and tracker's `stall_timeout_ms`; the TPDO window becomes half a cycle (a
+    ///   slow machine's drives answer late), and the launcher's readiness and stop time-outs
+    ///   at least 60 s and 20 s.
     pub fn write(setup: &CellSetup) -> Result<Self, HarnessError> {
         let unique = format!("clt-{}-{}", std::process::id(), setup.name);
         let dir = std::env::temp_dir().join(format!("vservo-closed-loop-{unique}"));
@@ -128,46 +249,169 @@ impl CellFiles {
             std::fs::remove_dir_all(&dir).map_err(io(&dir))?;
         }
         copy_tree(&workspace_root().join("config"), &dir)?;
+        let bus = match setup.bus {
+            CellBus::PrivateUserBus => format!("user:{unique}"),
+            CellBus::SocketCan(interface) => interface.to_owned(),
+        };
         let mut files = Self {
             vservo_toml: dir.join("vservo.toml"),
             controller_toml: dir.join("controller.toml"),
             joints_toml: dir.join("joints/crs-a465.toml"),
             dir,
             namespace: unique.clone(),
-            bus: format!("user:{unique}"),
+            bus,
             goal: [0.0; 6],
+            rate_hz: 0.0,
+            bin_dir: setup.bin_dir.map_or_else(crate::bin_dir, Path::to_owned),
         };
         let bus = toml::Value::String(files.bus.clone());
+        let dir = files.dir.clone();
+        let path = |name: &str| dir.join(name);
 
-        let cell_path = files.dir.join("cell/sim-a465.toml");
+        let cell_path = path("cell/sim-a465.toml");
         let mut cell = read_table(&cell_path)?;
         set(&mut cell, "cell", "interface", bus.clone());
         if let Some(w0) = setup.start_object_in_camera {
             set(&mut cell, "start", "object_in_camera", array(&w0));
         }
+        let shipped_rate =
+            number_at(&cell, "cell", "rate_hz").ok_or_else(|| bad(&cell_path, "cell.rate_hz"))?;
+        let rate = setup.rate_hz.unwrap_or(shipped_rate);
+        if !(rate.is_finite() && rate > 0.0) {
+            return Err(bad(&cell_path, format!("a rate of {rate} Hz")));
+        }
+        // How much longer a period is than shipped.
+        let k = shipped_rate / rate;
+        update_required(&cell_path, &mut cell, "cell", "rate_hz", |_| rate)?;
         write_table(&cell_path, &cell)?;
+        files.rate_hz = rate;
 
-        let joints_path = files.dir.join("joints-sim.toml");
+        let joints_sim_path = path("joints-sim.toml");
+        let mut joints_sim = read_table(&joints_sim_path)?;
+        set(&mut joints_sim, "bus", "interface", bus);
+        write_table(&joints_sim_path, &joints_sim)?;
+
+        let joints_path = files.joints_toml.clone();
         let mut joints = read_table(&joints_path)?;
-        set(&mut joints, "bus", "interface", bus);
-        write_table(&joints_path, &joints)?;
+        update_required(&joints_path, &mut joints, "", "cycle_ms", |ms| ms * k)?;
+        for key in ["fallback_grace_us", "min_sync_spacing_us"] {
+            update(&joints_path, &mut joints, "stream", key, |us| us * k)?;
+        }
+        let cycle_ms = number_at(&joints, "", "cycle_ms").unwrap_or(1000.0 / rate);
+
+        let camera_path = path("camera-sim.toml");
+        let mut camera = read_table(&camera_path)?;
+        update_required(
+            &camera_path,
+            &mut camera,
+            "sim",
+            "frames_per_second",
+            |fps| fps / k,
+        )?;
+
+        let tracker_path = path("tracker.toml");
+        let mut tracker = read_table(&tracker_path)?;
+        update_required(&tracker_path, &mut tracker, "tracker", "period_s", |s| {
+            s * k
+        })?;
+        if let Some(window) = tracker.get_mut("tracker").and_then(|t| t.as_table_mut()) {
+            for key in ["margin_px", "coast_growth_px"] {
+                update(&tracker_path, window, "window", key, |px| px * k)?;
+            }
+        }
 
         let mut controller = read_table(&files.controller_toml)?;
+        let controller_path = files.controller_toml.clone();
+        update_required(&controller_path, &mut controller, "loop", "period_s", |s| {
+            s * k
+        })?;
         if let Some(goal) = setup.goal {
             set(&mut controller, "goal", "pose", array(&goal));
-            write_table(&files.controller_toml, &controller)?;
         }
-        let goal = floats(
+
+        let mut launcher = read_table(&files.vservo_toml)?;
+        if let Some(stall) = setup.stall_tolerance {
+            let stall_ms = stall.as_secs_f64() * 1e3;
+            let at_least = |minimum: f64| move |value: f64| value.max(minimum.ceil());
+            let stall_cycles = (stall_ms / cycle_ms).ceil();
+            for (section, key, minimum) in [
+                ("heartbeat", "drive_consumer_ms", stall_ms),
+                ("heartbeat", "master_consumer_ms", stall_ms),
+                ("timeouts", "sdo_ms", stall_ms),
+                ("timeouts", "transition_ms", stall_ms),
+                ("timeouts", "missing_tpdo_cycles", stall_cycles),
+                ("timeouts", "tpdo_window_ms", (cycle_ms / 2.0).floor()),
+                ("stream", "stale_cycles", stall_cycles),
+                ("stream", "stop_after_ms", stall_ms),
+            ] {
+                update_required(&joints_path, &mut joints, section, key, at_least(minimum))?;
+            }
+            for joint in joints
+                .get_mut("joints")
+                .and_then(|j| j.as_array_mut())
+                .into_iter()
+                .flatten()
+                .filter_map(|j| j.as_table_mut())
+            {
+                update_required(
+                    &joints_path,
+                    joint,
+                    "",
+                    "following_error_timeout_ms",
+                    at_least(stall_ms),
+                )?;
+            }
+            let period_ms = number_at(&controller, "loop", "period_s").unwrap_or(0.0) * 1e3;
+            update_required(
+                &controller_path,
+                &mut controller,
+                "loop",
+                "stale_periods",
+                at_least((stall_ms / period_ms).ceil()),
+            )?;
+            update_required(
+                &camera_path,
+                &mut camera,
+                "source",
+                "stall_timeout_ms",
+                at_least(stall_ms),
+            )?;
+            update_required(
+                &tracker_path,
+                &mut tracker,
+                "service",
+                "stall_timeout_ms",
+                at_least(stall_ms),
+            )?;
+            for process in launcher
+                .get_mut("process")
+                .and_then(|p| p.as_array_mut())
+                .into_iter()
+                .flatten()
+                .filter_map(|p| p.as_table_mut())
+            {
+                for (key, minimum) in [
+                    ("ready_timeout_s", SLOW_READY_TIMEOUT_S),
+                    ("stop_timeout_s", SLOW_STOP_TIMEOUT_S),
+                ] {
+                    let value = process.get(key).and_then(as_number).unwrap_or(0.0);
+                    process.insert(key.into(), toml::Value::Float(value.max(minimum)));
+                }
+            }
+        }
+        write_table(&joints_path, &joints)?;
+        write_table(&camera_path, &camera)?;
+        write_table(&tracker_path, &tracker)?;
+        write_table(&controller_path, &controller)?;
+        write_table(&files.vservo_toml, &launcher)?;
+
+        files.goal = floats(
             controller
                 .get("goal")
                 .and_then(|goal| goal.as_table())
                 .and_then(|goal| goal.get("pose")),
         )
-        .ok_or_else(|| HarnessError::Toml {
-            path: files.controller_toml.clone(),
-            message: "goal.pose is not 6 numbers".into(),
-        })?;
-        files.goal = goal;
+        .ok_or_else(|| bad(&controller_path, "goal.pose is not 6 numbers"))?;
         Ok(files)
     }
 
@@ -228,5 +472,68 @@ impl CellFiles {
 impl Drop for CellFiles {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_slower_rate_and_a_stall_tolerance_rewrite_every_period_and_time_out_alike() {
+        let files = CellFiles::write(&CellSetup {
+            bus: CellBus::SocketCan("vcan0"),
+            rate_hz: Some(25.0),
+            stall_tolerance: Some(Duration::from_secs(1)),
+            ..CellSetup::named("files-unit-test")
+        })
+        .unwrap();
+        let table = |name: &str| read_table(&files.dir.join(name)).unwrap();
+        let joints = table("joints/crs-a465.toml");
+        let cell = table("cell/sim-a465.toml");
+        assert_eq!(cell["cell"]["interface"].as_str(), Some("vcan0"));
+        assert_eq!(
+            table("joints-sim.toml")["bus"]["interface"].as_str(),
+            Some("vcan0")
+        );
+        assert_eq!(number_at(&cell, "cell", "rate_hz"), Some(25.0));
+        for (section, key, value) in [
+            ("", "cycle_ms", 40.0),
+            ("stream", "fallback_grace_us", 10_000.0),
+            ("stream", "min_sync_spacing_us", 20_000.0),
+            ("stream", "stale_cycles", 25.0),
+            ("stream", "stop_after_ms", 1000.0),
+            ("timeouts", "tpdo_window_ms", 20.0),
+            ("timeouts", "missing_tpdo_cycles", 25.0),
+            ("heartbeat", "drive_consumer_ms", 1000.0),
+            ("heartbeat", "master_producer_ms", 50.0),
+        ] {
+            assert_eq!(
+                number_at(&joints, section, key),
+                Some(value),
+                "{section}.{key}"
+            );
+        }
+        assert_eq!(
+            number_at(&table("camera-sim.toml"), "sim", "frames_per_second"),
+            Some(25.0)
+        );
+        let controller = table("controller.toml");
+        assert!((number_at(&controller, "loop", "period_s").unwrap() - 0.04).abs() < 1e-12);
+        assert_eq!(number_at(&controller, "loop", "stale_periods"), Some(25.0));
+        let tracker = table("tracker.toml");
+        assert!((tracker["tracker"]["period_s"].as_float().unwrap() - 0.04).abs() < 1e-12);
+        assert_eq!(
+            tracker["tracker"]["window"]["margin_px"].as_float(),
+            Some(48.0)
+        );
+        // The launcher still reads the rewritten file.
+        let launcher = vservo_launcher::LauncherConfig::load(&files.vservo_toml).unwrap();
+        assert!(
+            launcher
+                .processes
+                .iter()
+                .all(|p| p.ready_timeout >= Duration::from_secs(60))
+        );
     }
 }

@@ -1,16 +1,17 @@
 //! Harness of the closed-loop tests: the whole simulated cell (`vservo up --sim`: cell,
 //! joint driver, rendered camera, tracker, controller as separate processes) started by the
-//! launcher library in a private iceoryx2 namespace on a private user-space CAN bus, so that
-//! tests run side by side; a recorder thread that keeps the cell's ground truth, the joint
+//! launcher library in a private iceoryx2 namespace on a private user-space CAN bus (so that
+//! tests run side by side) or on a SocketCAN interface (the HIL guest's `vcan0`); a recorder thread that keeps the cell's ground truth, the joint
 //! states and the set points; the operator commands through `vservo_ctl::run`. The analysis
 //! functions ([`analysis`]) turn the records into the figures the tests assert on.
 
 pub mod analysis;
 mod files;
 mod recorder;
+pub mod scenarios;
 
-pub use files::{CellFiles, CellSetup, JointLimits};
-pub use recorder::{Record, Recorder, SetpointSample, StateSample, TruthSample};
+pub use files::{CellBus, CellFiles, CellSetup, JointLimits};
+pub use recorder::{FrameSample, Record, Recorder, SetpointSample, StateSample, TruthSample};
 
 use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex, MutexGuard};
@@ -53,6 +54,8 @@ pub enum HarnessError {
     },
     #[error("the recorder thread failed: {0}")]
     Recorder(String),
+    #[error("{what}")]
+    NotConverged { what: String },
     #[error("timed out after {after:?} waiting for {what}")]
     Timeout { what: String, after: Duration },
 }
@@ -146,7 +149,7 @@ impl Cell {
             &UpOptions {
                 sim: true,
                 namespace: Some(files.namespace.clone()),
-                bin_dir: Some(bin_dir()),
+                bin_dir: Some(files.bin_dir.clone()),
             },
         )?;
         let stack = vservo_launcher::start(plan, StopFlag::new())?;

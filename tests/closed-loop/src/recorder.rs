@@ -1,6 +1,7 @@
 //! A thread with its own iceoryx2 node (nodes are not `Send`) that subscribes the cell's
-//! ground truth, the joint states and the set points of one namespace and appends every
-//! sample, with the time it was received, to a shared [`Record`].
+//! ground truth, the camera's frame headers, the joint states and the set points of one
+//! namespace and appends every sample, with the time it was received, to a shared
+//! [`Record`].
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -23,6 +24,17 @@ pub struct TruthSample {
     pub joints: [f64; MAX_JOINTS],
 }
 
+/// The header of one camera frame (the pixels are not read).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameSample {
+    pub received: Instant,
+    /// The camera's sequence number: a tick the source skipped leaves a gap.
+    pub sequence: u64,
+    pub capture_time_ns: u64,
+    /// Frames the source dropped since the previous published one.
+    pub dropped_before: u32,
+}
+
 /// One `JointState` of the joint driver.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateSample {
@@ -30,6 +42,10 @@ pub struct StateSample {
     pub sample_time_ns: u64,
     pub stream: Option<JointStreamState>,
     pub positions: [f64; MAX_JOINTS],
+    /// The driver's count of cycles whose exchange with the drives did not finish in time.
+    pub missed_cycles: u64,
+    /// Fault bits of the drives (CiA 402 error register and vservo limits), ORed.
+    pub fault_bits: u32,
 }
 
 /// One `JointSetpoint` of the controller.
@@ -37,6 +53,8 @@ pub struct StateSample {
 pub struct SetpointSample {
     pub received: Instant,
     pub sequence: u64,
+    /// The camera frame it was computed from.
+    pub frame_sequence: u64,
     /// When the controller published it (CLOCK_MONOTONIC, ns).
     pub publish_time_ns: u64,
     pub increments: [f64; MAX_JOINTS],
@@ -46,6 +64,7 @@ pub struct SetpointSample {
 #[derive(Debug, Default, Clone)]
 pub struct Record {
     pub truths: Vec<TruthSample>,
+    pub frames: Vec<FrameSample>,
     pub states: Vec<StateSample>,
     pub setpoints: Vec<SetpointSample>,
 }
@@ -59,6 +78,11 @@ impl Record {
     pub fn truths_since(&self, since: Instant) -> &[TruthSample] {
         let first = self.truths.partition_point(|t| t.received < since);
         &self.truths[first..]
+    }
+
+    pub fn frames_since(&self, since: Instant) -> &[FrameSample] {
+        let first = self.frames.partition_point(|f| f.received < since);
+        &self.frames[first..]
     }
 
     pub fn states_since(&self, since: Instant) -> &[StateSample] {
@@ -142,10 +166,12 @@ fn record_until(
     let (node, _) = open_node(&format!("recorder-{}", std::process::id()))?;
     let services = Services::new(&node, namespace);
     let truth = services.sim_truth()?.inlet()?;
+    let frames = services.frames()?.inlet()?;
     let states = services.joint_states()?.inlet()?;
     let setpoints = services.joint_setpoints()?.inlet()?;
     let _ = ready.send(());
     let truth_name = services.full_name(names::SIM_TRUTH);
+    let frames_name = services.full_name(names::FRAMES);
     let states_name = services.full_name(names::JOINT_STATES);
     let setpoints_name = services.full_name(names::JOINT_SETPOINTS);
     while !stop.load(Ordering::Relaxed) {
@@ -168,6 +194,19 @@ fn record_until(
                 joints,
             });
         }
+        while let Some(sample) = frames
+            .subscriber
+            .receive()
+            .map_err(|source| MessageError::receive(&frames_name, source))?
+        {
+            let header = sample.user_header();
+            new.frames.push(FrameSample {
+                received: Instant::now(),
+                sequence: header.stamp.sequence,
+                capture_time_ns: header.stamp.capture_time_ns,
+                dropped_before: header.dropped_before,
+            });
+        }
         while let Some(sample) = states
             .subscriber
             .receive()
@@ -179,6 +218,8 @@ fn record_until(
                 sample_time_ns: s.sample_time_ns,
                 stream: JointStreamState::from_code(s.stream_state),
                 positions: s.positions,
+                missed_cycles: s.bus.missed_cycles,
+                fault_bits: s.fault_bits.iter().fold(0, |bits, b| bits | b),
             });
         }
         while let Some(sample) = setpoints
@@ -190,12 +231,14 @@ fn record_until(
             new.setpoints.push(SetpointSample {
                 received: Instant::now(),
                 sequence: s.setpoint_sequence,
+                frame_sequence: s.stamp.sequence,
                 publish_time_ns: s.publish_time_ns,
                 increments: s.increments,
             });
         }
         if let Ok(mut record) = record.lock() {
             record.truths.append(&mut new.truths);
+            record.frames.append(&mut new.frames);
             record.states.append(&mut new.states);
             record.setpoints.append(&mut new.setpoints);
         }

@@ -9,16 +9,13 @@
 use std::time::{Duration, Instant};
 
 use vservo_closed_loop_tests::analysis::{
-    CONVERGED, PoseError, final_error, joint_velocities, largest_displacement, largest_step_ratio,
-    pose, retreat_cm, settle_time, speed, stop_figures,
+    CONVERGED, largest_displacement, largest_step_ratio, retreat_cm, speed, stop_figures,
 };
-use vservo_closed_loop_tests::{Cell, CellSetup, monotonic_ns};
+use vservo_closed_loop_tests::{Cell, CellSetup, monotonic_ns, scenarios};
 use vservo_messages::JointStreamState;
 
 /// The chapter's start view (the shipped cell).
 const START: [f64; 6] = [0.0, 0.0, 30.0, 0.0, 0.0, 0.0];
-/// How long a pose must stay within [`CONVERGED`] to count as settled.
-const HOLD: Duration = Duration::from_secs(1);
 /// Time-out for a convergence (the laws settle in a few seconds at gain 5).
 const CONVERGE_TIMEOUT: Duration = Duration::from_secs(40);
 /// One drive count (100 000 counts/rad): the resolution of the truth's joint positions.
@@ -27,64 +24,30 @@ const COUNT: f64 = 1e-5;
 const VELOCITY_NOISE: f64 = 2.0 * COUNT / 0.01;
 
 fn converge(cell: &Cell, goal: &[f64; 6], since: Instant, what: &str) -> Duration {
-    let goal_pose = pose(goal);
-    let result = cell.wait_for(what, CONVERGE_TIMEOUT, |record| {
-        settle_time(record.truths_since(since), &goal_pose, &CONVERGED, HOLD)
-    });
-    match result {
-        Ok(settled) => settled,
-        Err(error) => {
-            let record = cell.record().unwrap();
-            let truths = record.truths_since(since);
-            let last = final_error(truths, &goal_pose);
-            // The true error once a second: how the run went.
-            let history: Vec<String> = truths
-                .iter()
-                .step_by(100)
-                .map(|t| {
-                    let e = PoseError::between(&t.object_in_camera, &goal_pose);
-                    format!("{:.2} cm/{:.3} rad", e.translation_cm, e.rotation_rad)
-                })
-                .collect();
-            drop(record);
-            let status = cell.status().map(|s| s.to_string()).unwrap_or_default();
-            panic!(
-                "{what}: {error}; last true error {last:?}; once a second: {}; controller {status}",
-                history.join(", ")
-            );
-        }
-    }
+    cell.converge(goal, since, CONVERGE_TIMEOUT, what)
+        .unwrap_or_else(|error| panic!("{error}"))
+        .after
 }
 
 fn start_view_is(cell: &Cell, w0: &[f64; 6]) {
-    let first = cell
-        .wait_for("the first truth", Duration::from_secs(5), |r| {
-            r.last_truth().copied()
-        })
-        .unwrap();
-    let error = PoseError::between(&first.object_in_camera, &pose(w0));
+    let error = cell.start_view_error(w0).unwrap();
     assert!(error.within(&CONVERGED), "start view {error:?}");
 }
 
 fn converges_under(law: &str) {
     let cell = Cell::up(&CellSetup::named(&format!("converge-{law}"))).unwrap();
     start_view_is(&cell, &START);
-    let goal = cell.files().goal;
-    let since = Instant::now();
-    cell.ctl_until_accepted(&["start", "--law", law], Duration::from_secs(10))
-        .unwrap();
-    let settled = converge(&cell, &goal, since, &format!("{law} convergence"));
-    let record = cell.record().unwrap();
-    let error = final_error(record.truths_since(since), &pose(&goal)).unwrap();
+    let run =
+        scenarios::servo_under(&cell, law, CONVERGE_TIMEOUT).unwrap_or_else(|e| panic!("{e}"));
+    let error = run.settled.final_error;
     println!(
         "{law}: settled within {:.1} mm / {:.1} mrad after {:.2} s; final true error {:.3} mm, {:.3} mrad",
         CONVERGED.translation_cm * 10.0,
         CONVERGED.rotation_rad * 1e3,
-        settled.as_secs_f64(),
+        run.settled.after.as_secs_f64(),
         error.translation_cm * 10.0,
         error.rotation_rad * 1e3
     );
-    drop(record);
     assert_eq!(cell.controller_state().unwrap(), "servoing");
     cell.stop().unwrap();
 }
@@ -107,39 +70,19 @@ fn hvs_converges_to_the_general_motion_goal() {
 #[test]
 fn a_retarget_mid_run_converges_to_the_new_goal() {
     let cell = Cell::up(&CellSetup::named("retarget")).unwrap();
-    let first_goal = pose(&cell.files().goal);
-    let since = Instant::now();
-    cell.ctl_until_accepted(&["start"], Duration::from_secs(10))
-        .unwrap();
-    // Mid-run: moving, and still far from the first goal.
-    cell.wait_for("motion", Duration::from_secs(10), |r| {
-        let truths = r.truths_since(since);
-        joint_velocities(&truths[truths.len().saturating_sub(3)..])
-            .last()
-            .filter(|(_, v)| speed(v) > 0.05)
-            .map(|_| ())
-    })
-    .unwrap();
-    std::thread::sleep(Duration::from_millis(200));
-    let at_retarget = {
-        let record = cell.record().unwrap();
-        PoseError::between(&record.last_truth().unwrap().object_in_camera, &first_goal)
-    };
+    let run = scenarios::retarget_mid_run(&cell, CONVERGE_TIMEOUT, || {})
+        .unwrap_or_else(|e| panic!("{e}"));
     assert!(
-        !at_retarget.within(&CONVERGED),
-        "already at the first goal: {at_retarget:?}"
+        !run.at_retarget.within(&CONVERGED),
+        "already at the first goal: {:?}",
+        run.at_retarget
     );
-    let new_goal = [-1.0, 1.0, 33.0, 0.2, -0.15, 0.1];
-    let retargeted = Instant::now();
-    cell.ctl(&["retarget", "--pose", "-1.0,1.0,33.0,0.2,-0.15,0.1"])
-        .unwrap();
-    let settled = converge(&cell, &new_goal, retargeted, "convergence to the new goal");
     println!(
         "retarget at {:.2} s (error to the first goal {:.2} cm, {:.3} rad): settled on the new goal after {:.2} s",
-        retargeted.duration_since(since).as_secs_f64(),
-        at_retarget.translation_cm,
-        at_retarget.rotation_rad,
-        settled.as_secs_f64()
+        run.retargeted.duration_since(run.started).as_secs_f64(),
+        run.at_retarget.translation_cm,
+        run.at_retarget.rotation_rad,
+        run.settled.after.as_secs_f64()
     );
     cell.stop().unwrap();
 }
@@ -152,14 +95,8 @@ fn stop_brings_the_arm_to_rest_without_overshoot() {
     cell.ctl_until_accepted(&["start", "--law", "pbvs"], Duration::from_secs(10))
         .unwrap();
     // Stop while the arm moves fast.
-    cell.wait_for("fast motion", Duration::from_secs(10), |r| {
-        let truths = r.truths_since(since);
-        joint_velocities(&truths[truths.len().saturating_sub(2)..])
-            .last()
-            .filter(|(_, v)| speed(v) > 0.1)
-            .map(|_| ())
-    })
-    .unwrap();
+    cell.wait_for_motion(since, 0.1, Duration::from_secs(10))
+        .unwrap();
     let sent_ns = monotonic_ns();
     cell.ctl(&["stop"]).unwrap();
     // Accepted: the controller's ramp has begun by now.
@@ -248,14 +185,8 @@ fn kill_while_servoing(victim: &str) {
     let since = Instant::now();
     cell.ctl_until_accepted(&["start"], Duration::from_secs(10))
         .unwrap();
-    cell.wait_for("motion", Duration::from_secs(10), |r| {
-        let truths = r.truths_since(since);
-        joint_velocities(&truths[truths.len().saturating_sub(2)..])
-            .last()
-            .filter(|(_, v)| speed(v) > 0.05)
-            .map(|_| ())
-    })
-    .unwrap();
+    cell.wait_for_motion(since, 0.05, Duration::from_secs(10))
+        .unwrap();
     let restarts_before = cell.restarts(victim).unwrap();
     let killed_at = Instant::now();
     let old_pid = cell.kill(victim).unwrap();
@@ -375,6 +306,7 @@ fn retreat_under(law: &str) -> (f64, Duration) {
         name: &name,
         start_object_in_camera: Some(start),
         goal: Some(goal),
+        ..CellSetup::named(&name)
     })
     .unwrap();
     start_view_is(&cell, &start);

@@ -7,6 +7,7 @@
 //! `VSERVO_HIL_SKIP=1` says the bench is deliberately not wanted (e.g. a plain
 //! `cargo test --workspace` on a kernel without CAN and V4L2).
 
+pub mod candump_log;
 pub mod frames;
 
 use std::io::{BufRead, BufReader};
@@ -105,6 +106,10 @@ pub enum ToolError {
         #[source]
         source: std::io::Error,
     },
+    #[error("candump never logged the marker {id:03X}#5A")]
+    MarkerNotLogged { id: u16 },
+    #[error("the marker socket failed")]
+    Bus(#[source] vservo_can::CanError),
     #[error("{tool} failed with {status}")]
     Failed {
         tool: &'static str,

@@ -9,12 +9,10 @@
 mod scenarios;
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::process::{Command, Stdio};
 use std::sync::Arc;
-use std::time::{Duration, Instant};
 
-use vservo_can::{CanFrame, CanId, CanTransport, SocketCanTransport};
+use vservo_can::SocketCanTransport;
+use vservo_hil_tests::candump_log::{self, CandumpLog};
 use vservo_hil_tests::{BUS_A, exclusive_devices, require_can};
 use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::MonotonicClock;
@@ -55,61 +53,6 @@ on_vcan! {
     joints_apply_increments_in_full_on_vcan => a_stream_of_increments_is_applied_in_full("crs-a465.toml");
 }
 
-/// One line of `candump -L`: "(seconds.micros) iface ID#DATA".
-#[derive(Debug, Clone, PartialEq)]
-struct Logged {
-    time_s: f64,
-    id: u32,
-    data: Vec<u8>,
-}
-
-fn parse_line(line: &str) -> Option<Logged> {
-    let mut fields = line.split_whitespace();
-    let time_s = fields
-        .next()?
-        .trim_matches(|c| c == '(' || c == ')')
-        .parse()
-        .ok()?;
-    let _interface = fields.next()?;
-    let (id, data) = fields.next()?.split_once('#')?;
-    if id.len() != 3 || data.starts_with('R') {
-        return None; // extended or remote frames are not CANopen objects of this bus
-    }
-    let data = (0..data.len() / 2)
-        .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16))
-        .collect::<Result<Vec<_>, _>>()
-        .ok()?;
-    Some(Logged {
-        time_s,
-        id: u32::from_str_radix(id, 16).ok()?,
-        data,
-    })
-}
-
-fn marker(id: u16) -> CanFrame {
-    CanFrame::data(CanId::standard(id).unwrap(), &[0x5a]).unwrap()
-}
-
-/// Sends `id` markers until the log file shows one.
-fn mark(bus: &mut SocketCanTransport, path: &std::path::Path, id: u16) {
-    let text = format!("{id:03X}#5A");
-    let start = Instant::now();
-    loop {
-        bus.send(&marker(id)).unwrap();
-        std::thread::sleep(Duration::from_millis(50));
-        if std::fs::read_to_string(path)
-            .unwrap_or_default()
-            .contains(&text)
-        {
-            return;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "candump never logged {text}"
-        );
-    }
-}
-
 #[test]
 fn joints_candump_log_follows_the_spec() {
     if !require_can(BUS_A) {
@@ -117,13 +60,7 @@ fn joints_candump_log_follows_the_spec() {
     }
     let _devices = exclusive_devices();
     let log_path = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("joints-candump.log");
-    let mut candump = Command::new("candump")
-        .args(["-L", BUS_A])
-        .stdout(Stdio::from(File::create(&log_path).unwrap()))
-        .spawn()
-        .expect("candump (can-utils) is needed");
-    let mut marker_bus = SocketCanTransport::open(BUS_A).unwrap();
-    mark(&mut marker_bus, &log_path, 0x7ee);
+    let candump = CandumpLog::start(BUS_A, &[], &log_path).expect("candump (can-utils) is needed");
 
     // The TPDO window only matters when a TPDO is late; under TCG a 6-drive reply can take
     // longer than the cycle, and a missing-TPDO fault is not what this test is about.
@@ -171,9 +108,7 @@ fn joints_candump_log_follows_the_spec() {
     let latency = driver.states().latency;
     drop(driver);
     drop(drives);
-    mark(&mut marker_bus, &log_path, 0x7ef);
-    candump.kill().unwrap();
-    candump.wait().unwrap();
+    let frames = candump.finish().unwrap();
     eprintln!(
         "candump log: {} ({} cycles, faults {:?}, capture→write latency mean {:.3} ms max {:.3} ms)",
         log_path.display(),
@@ -183,19 +118,6 @@ fn joints_candump_log_follows_the_spec() {
         latency.max_ns as f64 / 1e6
     );
 
-    let text = std::fs::read_to_string(&log_path).unwrap();
-    let lines: Vec<&str> = text.lines().collect();
-    let first = lines.iter().position(|l| l.contains("7EE#5A")).unwrap();
-    let last = lines.iter().position(|l| l.contains("7EF#5A")).unwrap();
-    let mut frames: Vec<Logged> = lines[first..last]
-        .iter()
-        .filter_map(|l| parse_line(l))
-        .filter(|f| f.id != 0x7ee)
-        .collect();
-    // vcan hands each frame to the per-CPU receive backlog of the sending CPU, so candump may
-    // print frames of different senders out of order; the kernel timestamps them when they
-    // are queued, i.e. in bus order. One sender's frames keep their order (stable sort).
-    frames.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
     let nodes: Vec<u32> = config.joints.iter().map(|j| u32::from(j.node_id)).collect();
     let master_heartbeat = 0x700 + u32::from(config.heartbeat.master_node_id);
 
@@ -216,9 +138,7 @@ fn joints_candump_log_follows_the_spec() {
     }
 
     // Cycles: between two SYNCs exactly one RPDO per node, with the commanded target.
-    let syncs: Vec<usize> = (0..frames.len())
-        .filter(|&i| frames[i].id == 0x080)
-        .collect();
+    let syncs = candump_log::syncs(&frames);
     assert_eq!(syncs.len() as u64, total_cycles, "one SYNC per cycle");
     let mut previous = 0;
     for (cycle, &sync) in syncs.iter().enumerate() {

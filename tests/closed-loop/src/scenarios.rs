@@ -1,0 +1,182 @@
+//! The closed-loop scenarios that run both on the host (user-space bus, 100 Hz) and in the
+//! HIL guest (vcan0, a slower rate): each drives a cell that is up and returns the figures,
+//! judged by the cell's ground truth; the tests assert on them. Waits go by the cell's
+//! truths (its cycles), not by wall time, except for the time-outs that detect a hang.
+
+use std::time::{Duration, Instant};
+
+use crate::analysis::{
+    CONVERGED, PoseError, final_error, joint_velocities, pose, seconds_between, settle_time, speed,
+};
+use crate::{Cell, HarnessError, TruthSample};
+
+/// How long a pose must stay within [`CONVERGED`] to count as settled.
+pub const HOLD: Duration = Duration::from_secs(1);
+
+/// How a run settled on a goal.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settled {
+    /// From the first truth considered to the first of the final stretch within [`CONVERGED`].
+    pub after: Duration,
+    /// The true error at the last truth.
+    pub final_error: PoseError,
+    /// Truths considered, and the joints at the last one (rad).
+    pub truths: usize,
+    pub last: TruthSample,
+}
+
+impl Cell {
+    /// Waits until the true object pose, from the truths received since `since`, settles
+    /// within [`CONVERGED`] of `goal` and stays there for [`HOLD`] (by the truths' cell
+    /// time); at most `timeout`. On a time-out the error shows the true error once a second
+    /// and the controller's status.
+    pub fn converge(
+        &self,
+        goal: &[f64; 6],
+        since: Instant,
+        timeout: Duration,
+        what: &str,
+    ) -> Result<Settled, HarnessError> {
+        let goal_pose = pose(goal);
+        let result = self.wait_for(what, timeout, |record| {
+            let truths = record.truths_since(since);
+            let after = settle_time(truths, &goal_pose, &CONVERGED, HOLD)?;
+            Some(Settled {
+                after,
+                final_error: final_error(truths, &goal_pose)?,
+                truths: truths.len(),
+                last: *truths.last()?,
+            })
+        });
+        match result {
+            Ok(settled) => Ok(settled),
+            Err(error) => {
+                let record = self.record()?;
+                let truths = record.truths_since(since);
+                let last = final_error(truths, &goal_pose);
+                let mut history = Vec::new();
+                let mut previous: Option<&TruthSample> = None;
+                for truth in truths {
+                    if previous.is_none_or(|p| seconds_between(p, truth) >= 1.0) {
+                        let e = PoseError::between(&truth.object_in_camera, &goal_pose);
+                        history.push(format!(
+                            "{:.2} cm/{:.3} rad",
+                            e.translation_cm, e.rotation_rad
+                        ));
+                        previous = Some(truth);
+                    }
+                }
+                drop(record);
+                let status = self.status().map(|s| s.to_string()).unwrap_or_default();
+                Err(HarnessError::NotConverged {
+                    what: format!(
+                        "{what}: {error}; last true error {last:?}; once a second: {}; controller {status}",
+                        history.join(", ")
+                    ),
+                })
+            }
+        }
+    }
+
+    /// The first truth's error to the start view `w0`.
+    pub fn start_view_error(&self, w0: &[f64; 6]) -> Result<PoseError, HarnessError> {
+        let first = self.wait_for("the first truth", Duration::from_secs(30), |r| {
+            r.truths.first().copied()
+        })?;
+        Ok(PoseError::between(&first.object_in_camera, &pose(w0)))
+    }
+
+    /// Waits (at most `timeout`) until the fastest joint moves faster than `speed_rad_s`
+    /// between the last two truths received since `since`.
+    pub fn wait_for_motion(
+        &self,
+        since: Instant,
+        speed_rad_s: f64,
+        timeout: Duration,
+    ) -> Result<(), HarnessError> {
+        self.wait_for("motion", timeout, |r| {
+            let truths = r.truths_since(since);
+            joint_velocities(&truths[truths.len().saturating_sub(2)..])
+                .last()
+                .filter(|(_, v)| speed(v) > speed_rad_s)
+                .map(|_| ())
+        })
+    }
+
+    /// Waits until `cycles` more truths have arrived than now (the cell's own clock).
+    pub fn wait_cycles(&self, cycles: usize, timeout: Duration) -> Result<(), HarnessError> {
+        let target = self.record()?.truths.len() + cycles;
+        self.wait_for("cell cycles", timeout, |r| {
+            (r.truths.len() >= target).then_some(())
+        })
+    }
+}
+
+/// The goal the retarget scenario moves to mid-run, as `vservoctl retarget --pose` takes it.
+pub const RETARGET_GOAL: [f64; 6] = [-1.0, 1.0, 33.0, 0.2, -0.15, 0.1];
+
+/// The figures of [`servo_under`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Convergence {
+    pub settled: Settled,
+    /// When `start` was sent.
+    pub started: Instant,
+}
+
+/// `start --law LAW` (retried until the controller accepts it) and the convergence to the
+/// controller's start-up goal.
+pub fn servo_under(cell: &Cell, law: &str, timeout: Duration) -> Result<Convergence, HarnessError> {
+    let goal = cell.files().goal;
+    let started = Instant::now();
+    cell.ctl_until_accepted(&["start", "--law", law], Duration::from_secs(30))?;
+    let settled = cell.converge(&goal, started, timeout, &format!("{law} convergence"))?;
+    Ok(Convergence { settled, started })
+}
+
+/// The figures of [`retarget_mid_run`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Retarget {
+    pub started: Instant,
+    pub retargeted: Instant,
+    /// The true error to the first goal when the retarget was sent.
+    pub at_retarget: PoseError,
+    pub settled: Settled,
+}
+
+/// `start` (the default law), and once the arm moves and 0.2 s of cell time later (still
+/// far from the first goal: the caller checks `at_retarget`), `before_retarget` and then
+/// `retarget --pose` to [`RETARGET_GOAL`]; then the convergence to it.
+pub fn retarget_mid_run(
+    cell: &Cell,
+    timeout: Duration,
+    before_retarget: impl FnOnce(),
+) -> Result<Retarget, HarnessError> {
+    let first_goal = pose(&cell.files().goal);
+    let started = Instant::now();
+    cell.ctl_until_accepted(&["start"], Duration::from_secs(30))?;
+    cell.wait_for_motion(started, 0.05, timeout)?;
+    cell.wait_cycles((0.2 * cell.files().rate_hz).ceil() as usize, timeout)?;
+    let at_retarget = {
+        let record = cell.record()?;
+        let last = record
+            .last_truth()
+            .ok_or_else(|| HarnessError::Recorder("no truth".into()))?;
+        PoseError::between(&last.object_in_camera, &first_goal)
+    };
+    before_retarget();
+    let retargeted = Instant::now();
+    let goal = RETARGET_GOAL.map(|v| v.to_string()).join(",");
+    cell.ctl(&["retarget", "--pose", &goal])?;
+    let settled = cell.converge(
+        &RETARGET_GOAL,
+        retargeted,
+        timeout,
+        "convergence to the new goal",
+    )?;
+    Ok(Retarget {
+        started,
+        retargeted,
+        at_retarget,
+        settled,
+    })
+}
