@@ -212,13 +212,26 @@ hil_prepare() {
     return $rc
 }
 
+# Systemd mode: the boot time-out (QEMU start to the command; sysinit alone takes ~30 s under
+# TCG) and the units masked in the guest (the host's enabled services and timers, gettys, and
+# what needs hardware, modules or a network the guest does not have).
+HIL_SYSTEMD_BOOT_TIMEOUT="${HIL_SYSTEMD_BOOT_TIMEOUT:-300}"
+HIL_SYSTEMD_MASK=(postgresql.service e2scrub_reap.service systemd-timesyncd.service
+    systemd-pstore.service getty.target getty@tty1.service serial-getty@ttyS0.service
+    apt-daily.timer apt-daily-upgrade.timer dpkg-db-backup.timer e2scrub_all.timer
+    fstrim.timer man-db.timer systemd-modules-load.service systemd-firstboot.service
+    systemd-repart.service remote-fs.target)
+
 # hil_boot MODE ARGS...: MODE "command" runs ARGS (a shell command line, joined) in the guest
 # from the current directory, streams its output to stdout and returns its exit status;
-# MODE "shell" gives an interactive shell on this terminal, in the current directory.
-# Boot failures return 125, time-outs 124.
+# MODE "systemd" does the same with the root's own systemd as PID 1 (the command runs as a
+# service once multi-user.target is reached); MODE "shell" gives an interactive shell on this
+# terminal, in the current directory. Boot failures return 125, time-outs 124.
 hil_boot() {
     local mode="$1"
     shift
+    local boot_timeout="$HIL_BOOT_TIMEOUT"
+    local append="console=ttyS0 panic=-1 quiet loglevel=1 rdinit=/init"
     HIL_RUN_DIR="$(mktemp -d "$HIL_RUNS/run.XXXXXX")"
     echo $$ >"$HIL_RUN_DIR/owner-pid"
     hil_start_watcher
@@ -239,6 +252,13 @@ hil_boot() {
     # The checkout gets its own share, mounted at the same path in the guest: it may live
     # under a path the guest replaces with its own (a CI clone in /tmp).
     printf '%s\n' "$REPO_ROOT" >"$run/repo-path"
+    if [[ "$mode" == systemd ]]; then
+        boot_timeout="$HIL_SYSTEMD_BOOT_TIMEOUT"
+        echo "$boot_timeout $HIL_COMMAND_TIMEOUT" >"$run/systemd"
+        printf '%s\n' "${HIL_SYSTEMD_MASK[@]}" >"$run/systemd-mask"
+        # Unit status lines on the console log, for a boot that hangs.
+        append+=" systemd.show_status=1"
+    fi
     local serial=(-serial "file:$run/console.log")
     if [[ "$mode" == shell ]]; then
         touch "$run/interactive"
@@ -249,7 +269,7 @@ hil_boot() {
         -m "$HIL_MEMORY" -nodefaults -no-user-config -display none -no-reboot
         "${serial[@]}"
         -kernel "$HIL_KROOT/vmlinuz" -initrd "$HIL_INITRAMFS"
-        -append "console=ttyS0 panic=-1 quiet loglevel=1 rdinit=/init"
+        -append "$append"
         -fsdev "local,id=hostroot,path=/,security_model=none,readonly=on,multidevs=remap"
         -device "virtio-9p-pci,fsdev=hostroot,mount_tag=hostroot"
         -fsdev "local,id=hilxfer,path=$run,security_model=none"
@@ -273,8 +293,8 @@ hil_boot() {
             cat "$run/console.log" "$run/qemu.log" "$run/guest-error" >&2 2>/dev/null
             return 125
         fi
-        if ((SECONDS - start >= HIL_BOOT_TIMEOUT)); then
-            hil_log "guest did not boot within ${HIL_BOOT_TIMEOUT}s; console:"
+        if ((SECONDS - start >= boot_timeout)); then
+            hil_log "guest did not boot within ${boot_timeout}s; console:"
             cat "$run/console.log" >&2 2>/dev/null
             return 125
         fi
@@ -283,6 +303,9 @@ hil_boot() {
     local boot_ms=$((($(date +%s%N) - start_ns) / 1000000))
     hil_log "guest booted in $((boot_ms / 1000)).$(printf '%03d' $((boot_ms % 1000)))s" \
         "(QEMU start to first command; guest uptime then $(cat "$run/booted")s)"
+    if [[ "$mode" == systemd ]]; then
+        hil_log "systemd: switch_root at guest uptime $(cat "$run/switch-root")s"
+    fi
     touch "$run/output"
     # tail ends by itself once QEMU is gone, after printing everything up to EOF.
     tail -n +1 -s 0.2 --pid="$HIL_QEMU_PID" -f "$run/output" &
@@ -315,6 +338,8 @@ hil_boot() {
     HIL_QEMU_PID=""
     wait "$HIL_TAIL_PID" 2>/dev/null
     HIL_TAIL_PID=""
+    # Written by the guest once its boot had settled (state, failed units, slowest units).
+    [[ "$mode" == systemd && -f "$run/boot-report" ]] && sed 's/^/hil: systemd: /' "$run/boot-report" >&2
     hil_cleanup
     return "$status"
 }
