@@ -12,9 +12,12 @@ pub fn service_published_by(full_name: &str, pid: u32) -> bool {
     let Ok(name) = ServiceName::new(full_name) else {
         return false;
     };
+    let Ok(config) = vservo_messages::ipc_config() else {
+        return false;
+    };
     let Ok(Some(details)) = ipc::Service::details(
         &name,
-        Config::global_config(),
+        config,
         MessagingPattern::PublishSubscribe,
     ) else {
         return false;

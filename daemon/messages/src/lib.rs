@@ -12,8 +12,12 @@
 //!   use [`Sleeper`] instead: the same sleep in `ppoll(2)` on the same descriptors, without
 //!   heap use.
 //!
+//! - [`paths`]: the iceoryx2 root directory and shared-memory prefix every process and
+//!   `vservoctl` share (`VSERVO_IPC_ROOT`, `/etc/vservo/ipc.toml`, else iceoryx2's default).
+//!
 //! Payloads are in [`payloads`], names and QoS in [`services`]; docs/messages.md explains them.
 
+pub mod paths;
 pub mod payloads;
 pub mod services;
 mod shutdown;
@@ -25,6 +29,7 @@ pub use services::{
     CommandClient, CommandServer, CommandService, DEFAULT_NAMESPACE, FRAME_QOS, Inlet,
     OperatorService, Outlet, STATE_QOS, Services, Stream, StreamQos, TrackerService, events, names,
 };
+pub use paths::{IpcConfigError, ipc_config};
 pub use shutdown::Shutdown;
 pub use sleeper::{MAX_LISTENERS, Sleeper, SleeperError};
 
@@ -41,6 +46,8 @@ pub type Source = Box<dyn std::error::Error + Send + Sync + 'static>;
 pub enum MessageError {
     #[error("{name:?} is not a valid iceoryx2 name: {reason}")]
     InvalidName { name: String, reason: String },
+    #[error("iceoryx2 paths")]
+    Ipc(#[source] &'static IpcConfigError),
     #[error("cannot create the iceoryx2 node {name:?}")]
     Node {
         name: String,
@@ -130,10 +137,11 @@ impl MessageError {
 /// Creates this process's node `name` with iceoryx2's signal handling disabled, after
 /// iceoryx2's logger is set to errors only (unless `IOX2_LOG_LEVEL` says otherwise), and
 /// removes the shared-memory resources of nodes whose process died (a crashed camera must
-/// not block the next one from creating its publisher). Returns the node and how many dead
-/// nodes were cleaned up.
+/// not block the next one from creating its publisher). The node lives under the root and
+/// prefix of [`ipc_config`]. Returns the node and how many dead nodes were cleaned up.
 pub fn open_node(name: &str) -> Result<(Node<ipc::Service>, u64), MessageError> {
     set_log_level_from_env_or(LogLevel::Error);
+    let config = ipc_config().map_err(MessageError::Ipc)?;
     let node_name = NodeName::new(name).map_err(|source| MessageError::InvalidName {
         name: name.to_owned(),
         reason: format!("{source:?}"),
@@ -141,6 +149,7 @@ pub fn open_node(name: &str) -> Result<(Node<ipc::Service>, u64), MessageError> 
     let node = NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
+        .config(config)
         .create::<ipc::Service>()
         .map_err(|source| MessageError::Node {
             name: name.to_owned(),

@@ -11,4 +11,7 @@ pub mod supervision;
 
 pub use config_file::{ConfigFileError, read_toml};
 pub use realtime::{RealtimeConfig, RealtimeReport, apply_realtime};
-pub use supervision::{Heartbeat, Watchdog, notify_ready, notify_status, notify_stopping};
+pub use supervision::{
+    FAULT_INJECTION_ENV, Heartbeat, STALL_LOOP_ON_SIGUSR2, StatusLine, SupervisionError,
+    Supervisor, Watchdog, notify_ready, notify_status, notify_stopping,
+};

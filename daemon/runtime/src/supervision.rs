@@ -59,6 +59,8 @@ impl Heartbeat {
 /// Pings the watchdog at half its interval while the heartbeat moves; dropped → stops.
 #[derive(Debug)]
 pub struct Watchdog {
+    /// systemd's `WatchdogSec=` (pings go out at half of it).
+    pub interval: Duration,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
@@ -95,13 +97,17 @@ impl Watchdog {
                     let period = interval / 2;
                     let mut last = heartbeat.count();
                     let mut stalled = false;
+                    // Before the loop's first beat (start-up: opening services, bringing up
+                    // hardware) the watchdog is fed regardless; TimeoutStartSec= bounds that.
                     while !stop.load(Ordering::Relaxed) {
                         std::thread::park_timeout(period);
                         if stop.load(Ordering::Relaxed) {
                             break;
                         }
                         let now = heartbeat.count();
-                        if now != last {
+                        if now == 0 {
+                            ping();
+                        } else if now != last {
                             ping();
                             if stalled {
                                 tracing::info!("loop alive again: watchdog pings resumed");
@@ -118,11 +124,187 @@ impl Watchdog {
                 })
                 .ok()
         };
-        Self { stop, thread }
+        Self {
+            interval,
+            stop,
+            thread,
+        }
     }
 }
 
 impl Drop for Watchdog {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            thread.thread().unpark();
+            let _ = thread.join();
+        }
+    }
+}
+
+/// The environment variable of the fault-injection test hook (docs/operations.md): read once
+/// at start-up by [`Supervisor::start`]; unset in production.
+pub const FAULT_INJECTION_ENV: &str = "VSERVO_FAULT_INJECTION";
+/// Its one fault: after SIGUSR2 the loop blocks forever at its next [`Supervisor::beat`]
+/// while the watchdog thread lives on, so that only the service manager's watchdog (not a
+/// crash) ends the process.
+pub const STALL_LOOP_ON_SIGUSR2: &str = "stall-loop-on-sigusr2";
+
+/// How often the status line is refreshed under systemd.
+const STATUS_PERIOD: Duration = Duration::from_secs(2);
+
+/// Errors setting up supervision.
+#[derive(Debug, thiserror::Error)]
+pub enum SupervisionError {
+    #[error("${FAULT_INJECTION_ENV}={0:?}: unknown (the only one is {STALL_LOOP_ON_SIGUSR2:?})")]
+    UnknownFault(String),
+    #[error("installing the SIGUSR2 fault-injection handler failed")]
+    Signal(#[source] std::io::Error),
+}
+
+/// Builds the status line from the loop's rate (Hz, over the last refresh period); runs on
+/// the status thread, so it may allocate.
+pub type StatusLine = Box<dyn Fn(f64) -> String + Send>;
+
+/// One process's side of the service manager: readiness, the heartbeat-gated watchdog, the
+/// periodic status line, stopping, and the fault-injection hook. Dropping it sends
+/// `STOPPING=1` and ends its threads.
+#[derive(Debug)]
+pub struct Supervisor {
+    heartbeat: Heartbeat,
+    watchdog: Option<Watchdog>,
+    status: Option<StatusThread>,
+    stall: Option<Arc<AtomicBool>>,
+    stopping: AtomicBool,
+}
+
+impl Supervisor {
+    /// Starts the watchdog thread when systemd asked for one (`WATCHDOG_USEC`) and installs
+    /// the fault-injection hook when [`FAULT_INJECTION_ENV`] asks for it.
+    pub fn start() -> Result<Self, SupervisionError> {
+        let stall = match std::env::var(FAULT_INJECTION_ENV) {
+            Ok(fault) if fault == STALL_LOOP_ON_SIGUSR2 => {
+                let flag = Arc::new(AtomicBool::new(false));
+                signal_hook::flag::register(signal_hook::consts::SIGUSR2, flag.clone())
+                    .map_err(SupervisionError::Signal)?;
+                tracing::warn!(
+                    "test hook {FAULT_INJECTION_ENV}={STALL_LOOP_ON_SIGUSR2}: SIGUSR2 stalls the loop"
+                );
+                Some(flag)
+            }
+            Ok(fault) if !fault.is_empty() => return Err(SupervisionError::UnknownFault(fault)),
+            _ => None,
+        };
+        let heartbeat = Heartbeat::new();
+        let watchdog = Watchdog::start(&heartbeat);
+        if let Some(watchdog) = &watchdog {
+            tracing::info!(interval = ?watchdog.interval, "systemd watchdog enabled");
+        }
+        Ok(Self {
+            heartbeat,
+            watchdog,
+            status: None,
+            stall,
+            stopping: AtomicBool::new(false),
+        })
+    }
+
+    /// `READY=1` with a first status line; from now on the loop must beat. Under systemd,
+    /// `line` is then refreshed every two seconds by a status thread.
+    pub fn ready(&mut self, first: &str, line: StatusLine) {
+        self.heartbeat.beat();
+        notify_ready(first);
+        tracing::info!(status = first, "ready");
+        if std::env::var_os("NOTIFY_SOCKET").is_some() {
+            self.status = Some(StatusThread::start(&self.heartbeat, line));
+        }
+    }
+
+    /// One loop iteration done: a relaxed atomic add (and, with the test hook armed, a
+    /// relaxed load) — no allocation, no system call.
+    #[inline]
+    pub fn beat(&self) {
+        if let Some(stall) = &self.stall
+            && stall.load(Ordering::Relaxed)
+        {
+            stall_forever();
+        }
+        self.heartbeat.beat();
+    }
+
+    /// `STOPPING=1` (once), e.g. when SIGTERM starts a controlled stop.
+    pub fn stopping(&self) {
+        if !self.stopping.swap(true, Ordering::Relaxed) {
+            notify_stopping();
+        }
+    }
+
+    pub fn heartbeat(&self) -> &Heartbeat {
+        &self.heartbeat
+    }
+
+    /// Whether the service manager's watchdog is being fed.
+    pub fn watchdog_enabled(&self) -> bool {
+        self.watchdog.is_some()
+    }
+}
+
+impl Drop for Supervisor {
+    fn drop(&mut self) {
+        self.stopping();
+    }
+}
+
+#[cold]
+fn stall_forever() -> ! {
+    tracing::error!("test hook: SIGUSR2 received, the loop stalls now (watchdog thread alive)");
+    loop {
+        std::thread::park();
+    }
+}
+
+/// Refreshes `STATUS=` every [`STATUS_PERIOD`] with the loop rate.
+struct StatusThread {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for StatusThread {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("StatusThread")
+    }
+}
+
+impl StatusThread {
+    fn start(heartbeat: &Heartbeat, line: StatusLine) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let heartbeat = heartbeat.clone();
+        let thread = {
+            let stop = stop.clone();
+            std::thread::Builder::new()
+                .name("status".into())
+                .spawn(move || {
+                    let mut last = heartbeat.count();
+                    let mut since = std::time::Instant::now();
+                    while !stop.load(Ordering::Relaxed) {
+                        std::thread::park_timeout(STATUS_PERIOD);
+                        if stop.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        let now = heartbeat.count();
+                        let rate = (now - last) as f64 / since.elapsed().as_secs_f64().max(1e-3);
+                        last = now;
+                        since = std::time::Instant::now();
+                        notify_status(&line(rate));
+                    }
+                })
+                .ok()
+        };
+        Self { stop, thread }
+    }
+}
+
+impl Drop for StatusThread {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(thread) = self.thread.take() {
@@ -174,5 +356,48 @@ mod tests {
             notify_status("status");
             assert!(Watchdog::start(&Heartbeat::new()).is_none());
         }
+    }
+
+    #[test]
+    fn the_fault_hook_stalls_the_loop_on_sigusr2_and_the_watchdog_stops_pinging() {
+        // SAFETY (env): no other test of this binary reads or writes this variable.
+        unsafe { std::env::set_var(FAULT_INJECTION_ENV, "stall-everything") };
+        assert!(matches!(
+            Supervisor::start(),
+            Err(SupervisionError::UnknownFault(fault)) if fault == "stall-everything"
+        ));
+        unsafe { std::env::set_var(FAULT_INJECTION_ENV, STALL_LOOP_ON_SIGUSR2) };
+        let supervisor = Arc::new(Supervisor::start().unwrap());
+        unsafe { std::env::remove_var(FAULT_INJECTION_ENV) };
+        let pings = Arc::new(AtomicU64::new(0));
+        let counter = pings.clone();
+        let _watchdog = Watchdog::with_interval(
+            supervisor.heartbeat(),
+            Duration::from_millis(40),
+            Box::new(move || {
+                counter.fetch_add(1, Ordering::Relaxed);
+            }),
+        );
+        let looping = supervisor.clone();
+        std::thread::spawn(move || {
+            loop {
+                looping.beat();
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        });
+        std::thread::sleep(Duration::from_millis(100));
+        assert!(supervisor.heartbeat().count() > 10);
+        assert!(pings.load(Ordering::Relaxed) > 0);
+        // SAFETY: raise(3) with a signal that has a handler installed.
+        unsafe { libc::raise(libc::SIGUSR2) };
+        std::thread::sleep(Duration::from_millis(60));
+        let stalled_at = supervisor.heartbeat().count();
+        let pings_at = pings.load(Ordering::Relaxed);
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(supervisor.heartbeat().count(), stalled_at, "the loop went on");
+        assert!(
+            pings.load(Ordering::Relaxed) <= pings_at + 1,
+            "pinged while stalled"
+        );
     }
 }

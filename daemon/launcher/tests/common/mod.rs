@@ -113,7 +113,7 @@ impl Bench {
         let prefix = format!("{}/", self.namespace);
         let mut left = Vec::new();
         <ipc::Service as vservo_messages::iceoryx2::service::Service>::list(
-            Config::global_config(),
+            vservo_messages::ipc_config().expect("iceoryx2 paths"),
             |service| {
                 let name = service.static_details.name().to_string();
                 if name.starts_with(&prefix) {
@@ -133,7 +133,7 @@ impl Bench {
         let prefix = format!("{}/", self.namespace);
         let mut ids: Vec<u128> = self.events().iter().filter_map(|e| e.port).collect();
         <ipc::Service as vservo_messages::iceoryx2::service::Service>::list(
-            Config::global_config(),
+            vservo_messages::ipc_config().expect("iceoryx2 paths"),
             |service| {
                 if service
                     .static_details
@@ -166,7 +166,7 @@ impl Bench {
     /// iceoryx2 nodes (alive or dead) that belong to one of `pids`.
     pub fn nodes_of(&self, pids: &[u32]) -> usize {
         let mut count = 0;
-        Node::<ipc::Service>::list(Config::global_config(), |state| {
+        Node::<ipc::Service>::list(vservo_messages::ipc_config().expect("iceoryx2 paths"), |state| {
             let details = match &state {
                 NodeState::Alive(view) => view.details().clone(),
                 NodeState::Dead(view) => view.details().clone(),
