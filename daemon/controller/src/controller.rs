@@ -143,7 +143,7 @@ pub fn text(args: core::fmt::Arguments<'_>) -> Text {
     Text(writer.bytes)
 }
 
-fn state_name(state: ControllerState) -> &'static str {
+pub(crate) fn state_name(state: ControllerState) -> &'static str {
     match state {
         ControllerState::Idle => "idle",
         ControllerState::Servoing => "servoing",
@@ -193,6 +193,8 @@ pub struct Controller {
     setpoint_sequence: u64,
     /// The servoing session of the set points (new at every `start`; 0 before the first).
     session: u32,
+    /// When it began (`now_ns` of the `start`).
+    session_start_ns: u64,
     output: Output,
     report: SafetyReport,
     latency: [LatencyWindow; 3],
@@ -228,6 +230,7 @@ impl Controller {
             feature_error_norm: 0.0,
             setpoint_sequence: 0,
             session: 0,
+            session_start_ns: 0,
             output: Output::default(),
             report: SafetyReport::default(),
             latency: Default::default(),
@@ -696,6 +699,7 @@ impl Controller {
             publish_time_ns: 0,
             count: dof as u32,
             session: self.session,
+            session_start_ns: self.session_start_ns,
             increments,
         };
         let mut screw = [0.0; 6];
@@ -817,6 +821,7 @@ impl Controller {
         self.previous = JointVector::zeros();
         self.task.reset();
         self.session = new_session(self.session, now_ns);
+        self.session_start_ns = now_ns;
         self.transition(
             ControllerState::Servoing,
             text(format_args!("operator start ({})", self.task.kind().name())),

@@ -5,11 +5,15 @@
 //! commanded camera screw.
 
 use vservo_messages::{
-    MessageError, PoseEstimate, Services, Shutdown, TrackedFeatures, Wake, monotonic_now_ns,
+    ControllerState, MessageError, PoseEstimate, Services, Shutdown, TrackedFeatures, Wake, monotonic_now_ns,
     open_node, wait, waitset,
 };
-use vservo_runtime::apply_realtime;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 
+use vservo_runtime::{SupervisionError, Supervisor, apply_realtime};
+
+use crate::controller::state_name;
 use crate::{Controller, ControllerConfig, Output};
 
 /// Errors that end the controller process.
@@ -17,6 +21,28 @@ use crate::{Controller, ControllerConfig, Output};
 pub enum ProcessError {
     #[error(transparent)]
     Messages(#[from] MessageError),
+    #[error(transparent)]
+    Supervision(#[from] SupervisionError),
+}
+
+/// What the status line shows: stored by the loop (relaxed atomics, no allocation), read by
+/// the status thread.
+#[derive(Debug, Default)]
+struct Shown {
+    state: AtomicU32,
+    frames: AtomicU64,
+    faults: AtomicU64,
+}
+
+fn status_line(shown: &Shown, rate_hz: f64) -> String {
+    let state = ControllerState::from_code(shown.state.load(Ordering::Relaxed))
+        .unwrap_or(ControllerState::Idle);
+    format!(
+        "{}; loop {rate_hz:.0} Hz; {} frames stepped; {} faults",
+        state_name(state),
+        shown.frames.load(Ordering::Relaxed),
+        shown.faults.load(Ordering::Relaxed)
+    )
 }
 
 /// What the process did, printed on exit.
@@ -49,6 +75,7 @@ fn wait_error(source: impl std::error::Error + Send + Sync + 'static) -> Message
 /// The whole process: real-time options, node, services, then one step per frame until
 /// SIGTERM/SIGINT.
 pub fn run(config: &ControllerConfig, shutdown: &Shutdown) -> Result<ProcessStats, ProcessError> {
+    let mut supervisor = Supervisor::start()?;
     apply_realtime(&config.realtime);
     let mut controller = Controller::new(config.clone());
     controller.start();
@@ -96,6 +123,22 @@ pub fn run(config: &ControllerConfig, shutdown: &Shutdown) -> Result<ProcessStat
         setpoints = setpoints.service(),
         "controller ready"
     );
+    let shown = Arc::new(Shown::default());
+    shown
+        .state
+        .store(controller.state() as u32, Ordering::Relaxed);
+    {
+        let shown = shown.clone();
+        supervisor.ready(
+            &format!(
+                "{}; law {}; namespace {}",
+                state_name(controller.state()),
+                controller.law().name(),
+                config.namespace
+            ),
+            Box::new(move |rate| status_line(&shown, rate)),
+        );
+    }
 
     let publish = |output: &Output, controller: &mut Controller| -> Result<(), MessageError> {
         let mut setpoint = output.setpoint;
@@ -112,12 +155,26 @@ pub fn run(config: &ControllerConfig, shutdown: &Shutdown) -> Result<ProcessStat
     let mut newest_features: Option<TrackedFeatures> = None;
     let mut newest_pose: Option<PoseEstimate> = None;
     let mut last_stepped: Option<u64> = None;
+    let mut last_state = controller.state();
     loop {
+        supervisor.beat();
+        let state = controller.state();
+        if state != last_state {
+            shown.state.store(state as u32, Ordering::Relaxed);
+            if state == ControllerState::Fault {
+                shown.faults.fetch_add(1, Ordering::Relaxed);
+            }
+            last_state = state;
+        }
+        shown.frames.store(stats.frames, Ordering::Relaxed);
         // The stale deadline (or the stop ramp's period) is the only reason to wake
         // without data.
         let timeout = controller.wait_timeout(monotonic_now_ns());
         match wait(&waitset, &listeners, shutdown, timeout)? {
-            Wake::Shutdown => break,
+            Wake::Shutdown => {
+                supervisor.stopping();
+                break;
+            }
             Wake::DeadlinePassed => {
                 if let Some(output) = controller.tick(monotonic_now_ns()) {
                     let output = *output;

@@ -30,6 +30,8 @@ pub mod exit {
     pub const NOT_RUNNING: u8 = 3;
     /// The controller refused the command (the line says why).
     pub const REFUSED: u8 = 4;
+    /// The caller may not operate this vservo (not a member of group `vservo`).
+    pub const NOT_PERMITTED: u8 = 5;
 }
 
 #[derive(Debug, Parser)]
@@ -38,7 +40,7 @@ pub mod exit {
     version,
     about = "Operate a running vservo: start, stop, retarget, status, fault-reset",
     after_help = "Exit codes: 0 done, 1 no answer / message error, 2 bad input (nothing sent), \
-                  3 vservo not running, 4 refused by the controller."
+                  3 vservo not running, 4 refused by the controller, 5 not permitted (group vservo)."
 )]
 struct Cli {
     /// iceoryx2 namespace of the vservo instance.
@@ -124,6 +126,10 @@ pub enum CtlError {
     NoAnswer { service: String, timeout_ms: u64 },
     #[error("message layer")]
     Messages(#[source] MessageError),
+    #[error(
+        "permission denied: only members of group `vservo` may operate vservo (no access to {root:?})"
+    )]
+    NotPermitted { root: PathBuf },
 }
 
 impl CtlError {
@@ -133,6 +139,7 @@ impl CtlError {
             Self::NotRunning { .. } => exit::NOT_RUNNING,
             Self::Refused { .. } => exit::REFUSED,
             Self::NoAnswer { .. } | Self::Messages(_) => exit::COMMUNICATION,
+            Self::NotPermitted { .. } => exit::NOT_PERMITTED,
         }
     }
 }
@@ -275,6 +282,9 @@ where
         }
     };
     let prepared = prepare(&cli.command)?;
+    vservo_messages::paths::check_caller_access().map_err(|root| CtlError::NotPermitted {
+        root: root.to_owned(),
+    })?;
     let response = call(
         &cli.namespace,
         prepared.request,

@@ -16,6 +16,10 @@ pub struct SetPoint {
     /// The controller's servoing session (0: none yet). A new non-zero session resumes a
     /// stream that stopped stale; any new session restarts the sequence.
     pub session: u32,
+    /// When the session began (the controller's CLOCK_MONOTONIC at the operator `start`):
+    /// a driver that took over later refuses it (see
+    /// [`JointDriver::refuse_sessions_started_before`]).
+    pub session_start_ns: u64,
     /// CLOCK_MONOTONIC capture time of the originating camera frame.
     pub capture_time_ns: u64,
     /// Joint motion (rad) the visual loop wants over the next period, added to the goal.
@@ -102,6 +106,10 @@ pub struct JointDriver<T: CanTransport> {
     pending: Option<SetPoint>,
     last_sequence: Option<u64>,
     session: u32,
+    /// Non-zero sessions that began before this instant are never followed.
+    sessions_not_before_ns: Option<u64>,
+    /// The last session refused (logged once).
+    refused_session: u32,
     goal: [f64; MAX_JOINTS],
     stream: StreamState,
     cycles_since_set_point: u64,
@@ -134,6 +142,8 @@ impl<T: CanTransport> JointDriver<T> {
             pending: None,
             last_sequence: None,
             session: 0,
+            sessions_not_before_ns: None,
+            refused_session: 0,
             goal: [0.0; MAX_JOINTS],
             stream: StreamState::Waiting,
             cycles_since_set_point: 0,
@@ -152,8 +162,29 @@ impl<T: CanTransport> JointDriver<T> {
         }
     }
 
+    /// Restart safety: from now on, set points of a non-zero session that began before
+    /// `ns` (a session the operator started before this driver took over, e.g. before the
+    /// process was restarted) are ignored, so the joints hold until a new operator `start`.
+    pub fn refuse_sessions_started_before(&mut self, ns: u64) {
+        self.sessions_not_before_ns = Some(ns);
+    }
+
     /// Offers a set point; the newest one wins at the next cycle.
     pub fn submit(&mut self, set_point: SetPoint) {
+        if set_point.session != 0
+            && self
+                .sessions_not_before_ns
+                .is_some_and(|not_before| set_point.session_start_ns < not_before)
+        {
+            if self.refused_session != set_point.session {
+                tracing::warn!(
+                    session = set_point.session,
+                    "set points of a session started before this driver: ignored until the operator starts a new one"
+                );
+                self.refused_session = set_point.session;
+            }
+            return;
+        }
         if set_point.session != self.session {
             // A new session: its sequence starts afresh; after a stale stop only an operator
             // `start` (a non-zero session) re-arms the stream.

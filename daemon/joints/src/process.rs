@@ -17,7 +17,10 @@ use vservo_messages::{
     BusStatistics, Inlet, JointSetpoint, JointState, JointStreamState, LatencyStatistics,
     MessageError, Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
 };
-use vservo_runtime::{ConfigFileError, apply_realtime};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realtime};
 
 use crate::MAX_JOINTS;
 use crate::clock::MonotonicClock;
@@ -48,6 +51,8 @@ pub enum ProcessError {
     Bus(#[from] CanError),
     #[error(transparent)]
     Messages(#[from] MessageError),
+    #[error(transparent)]
+    Supervision(#[from] SupervisionError),
 }
 
 /// Counters of one run, printed by the binary at exit.
@@ -254,12 +259,20 @@ fn await_set_point<T: CanTransport>(
 /// at once; otherwise, and as the fallback, the timer does (see docs/joints.md,
 /// "Frame-synchronous cycle"). The set-point wait sleeps in real time, so the master's clock
 /// must be CLOCK_MONOTONIC ([`MonotonicClock`]) unless `stream.frame_synchronous` is off.
+///
+/// Restart safety: set points of a session that began before this call are never followed
+/// (a restarted driver holds until the operator's next `start`). `supervisor` gets a beat
+/// per cycle and `STOPPING=1` at the controlled stop; `shown` the counters of the status
+/// line.
 pub fn run_driver<T: CanTransport>(
     driver: &mut JointDriver<T>,
     set_points: &Inlet<JointSetpoint, ()>,
     states_out: &Outlet<JointState, ()>,
     shutdown: &Shutdown,
+    supervisor: &Supervisor,
+    shown: &Shown,
 ) -> Result<RunStats, ProcessError> {
+    driver.refuse_sessions_started_before(vservo_messages::monotonic_now_ns());
     let mut stats = RunStats::default();
     let mut latency = LatencyWindow::new();
     let mut applied = Stamp::default();
@@ -274,11 +287,13 @@ pub fn run_driver<T: CanTransport>(
     let mut sleeper = Sleeper::new(shutdown);
     sleeper.attach(&set_points.listener)?;
     loop {
+        supervisor.beat();
         let stopping = shutdown.requested();
         let mut trigger = Trigger::Timer;
         if stopping {
             if stats.stop_cycles == 0 {
                 tracing::info!("shutdown requested: controlled stop");
+                supervisor.stopping();
             }
             driver.stop();
         } else {
@@ -303,6 +318,7 @@ pub fn run_driver<T: CanTransport>(
                 driver.submit(SetPoint {
                     sequence: set_point.setpoint_sequence,
                     session: set_point.session,
+                    session_start_ns: set_point.session_start_ns,
                     capture_time_ns: set_point.stamp.capture_time_ns,
                     increments,
                 });
@@ -318,6 +334,7 @@ pub fn run_driver<T: CanTransport>(
             _ => *driver.cycle()?,
         };
         stats.cycles += 1;
+        shown.record(&states);
         if states.latency.count > before {
             latency.record(states.latency.last_ns);
             if let Some((sequence, stamp)) = submitted
@@ -340,9 +357,69 @@ pub fn run_driver<T: CanTransport>(
     }
 }
 
+/// What the status line shows: stored by the cycle (relaxed atomics, no allocation), read
+/// by the status thread.
+#[derive(Debug, Default)]
+pub struct Shown {
+    stream: AtomicU64,
+    /// 1 when the master is operational.
+    operational: AtomicU64,
+    faulted: AtomicU64,
+    missed_cycles: AtomicU64,
+}
+
+impl Shown {
+    fn record(&self, states: &JointStates) {
+        self.stream
+            .store(stream_code(states.stream) as u64, Ordering::Relaxed);
+        self.operational.store(
+            u64::from(states.mode == crate::master::MasterMode::Operational),
+            Ordering::Relaxed,
+        );
+        self.faulted
+            .store(u64::from(states.fault.is_some()), Ordering::Relaxed);
+        self.missed_cycles
+            .store(states.bus.missed_cycles, Ordering::Relaxed);
+    }
+
+    /// The `STATUS=` line at `rate_hz` cycles per second.
+    pub fn line(&self, rate_hz: f64) -> String {
+        let stream = match self.stream.load(Ordering::Relaxed) {
+            0 => "waiting for set points (start)",
+            1 => "following set points",
+            2 => "holding (stale set points)",
+            _ => "stopped (operator start resumes)",
+        };
+        format!(
+            "{}; {stream}; cycle {rate_hz:.0} Hz; {} missed cycles{}",
+            if self.operational.load(Ordering::Relaxed) == 1 {
+                "drives operational"
+            } else {
+                "drives not operational"
+            },
+            self.missed_cycles.load(Ordering::Relaxed),
+            if self.faulted.load(Ordering::Relaxed) == 1 {
+                "; DRIVE FAULT"
+            } else {
+                ""
+            }
+        )
+    }
+}
+
+fn stream_code(stream: StreamState) -> u8 {
+    match stream {
+        StreamState::Waiting => 0,
+        StreamState::Fresh => 1,
+        StreamState::Holding => 2,
+        StreamState::Stopped => 3,
+    }
+}
+
 /// The whole process: services, bring-up on `config.interface` (SocketCAN or `user:<name>`),
 /// real-time options, the cycle loop.
 pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, ProcessError> {
+    let mut supervisor = Supervisor::start()?;
     let (node, cleaned) = open_node(&config.node_name)?;
     if cleaned > 0 {
         tracing::info!("removed the resources of {cleaned} dead nodes");
@@ -369,7 +446,28 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
         "drives operational"
     );
     let mut driver = JointDriver::new(master);
-    run_driver(&mut driver, &set_points, &states_out, shutdown)
+    // Ready: services open, bus open, every drive answered and enabled.
+    let shown = Arc::new(Shown::default());
+    shown.record(driver.states());
+    {
+        let shown = shown.clone();
+        supervisor.ready(
+            &format!(
+                "{} drives operational on {}; waiting for set points (start)",
+                driver.master().joints(),
+                config.interface
+            ),
+            Box::new(move |rate| shown.line(rate)),
+        );
+    }
+    run_driver(
+        &mut driver,
+        &set_points,
+        &states_out,
+        shutdown,
+        &supervisor,
+        &shown,
+    )
 }
 
 #[cfg(test)]

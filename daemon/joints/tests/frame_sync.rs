@@ -114,7 +114,17 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
         let set_points = services.joint_setpoints().unwrap().inlet().unwrap();
         let states = services.joint_states().unwrap().outlet().unwrap();
         let shutdown = Shutdown::install().unwrap();
-        let stats = run_driver(&mut driver, &set_points, &states, &shutdown).unwrap();
+        let supervisor = vservo_runtime::Supervisor::start().unwrap();
+        let shown = vservo_joints::process::Shown::default();
+        let stats = run_driver(
+            &mut driver,
+            &set_points,
+            &states,
+            &shutdown,
+            &supervisor,
+            &shown,
+        )
+        .unwrap();
         (stats, *driver.states())
     });
 

@@ -183,6 +183,7 @@ fn no_set_point_stream_drives_a_command_beyond_the_limits() {
             let capture_time_ns = driver.now_ns();
             driver.submit(SetPoint {
                 session: 0,
+                session_start_ns: 0,
                 sequence: rng.random_range(sequence.saturating_sub(3)..=sequence),
                 capture_time_ns,
                 increments,

@@ -96,6 +96,33 @@ impl IpcSettings {
     }
 }
 
+/// Whether the *real* user of this process may use the configured root (`access(2)` checks
+/// the real user and groups, so a set-user-ID `vservoctl` answers for its caller): `Err`
+/// names the directory when it exists and the caller may not enter it. With iceoryx2's
+/// default root there is nothing to check.
+pub fn check_caller_access() -> Result<(), &'static Path> {
+    static ROOT: OnceLock<Option<PathBuf>> = OnceLock::new();
+    let root = ROOT.get_or_init(|| {
+        let config = ipc_config().ok()?;
+        let root = PathBuf::from(config.global.root_path().to_string());
+        let default = Config::default().global.root_path().to_string();
+        (root != Path::new(&default)).then_some(root)
+    });
+    let Some(root) = root else {
+        return Ok(());
+    };
+    let Ok(c_root) = std::ffi::CString::new(root.as_os_str().as_encoded_bytes()) else {
+        return Ok(());
+    };
+    // SAFETY: a NUL-terminated path.
+    let rc = unsafe { libc::access(c_root.as_ptr(), libc::R_OK | libc::X_OK) };
+    if rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::ENOENT) {
+        Ok(())
+    } else {
+        Err(root.as_path())
+    }
+}
+
 /// Whether this process runs set-user-ID or set-group-ID (the kernel's AT_SECURE): then the
 /// environment comes from a less privileged caller and is not trusted.
 pub fn running_privileged() -> bool {

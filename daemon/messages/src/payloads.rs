@@ -208,6 +208,10 @@ pub struct JointSetpoint {
     /// from a new non-zero session, so motion resumes only after `start`; a new session
     /// also restarts `setpoint_sequence` (a restarted controller counts from 1 again).
     pub session: u32,
+    /// CLOCK_MONOTONIC when the session began (the operator `start`; 0 with session 0): a
+    /// joint driver refuses a session that began before it took over, so a restarted driver
+    /// never moves by itself.
+    pub session_start_ns: u64,
     /// Increments for this cycle (rad for revolute, cm for prismatic joints).
     pub increments: [f64; MAX_JOINTS],
 }

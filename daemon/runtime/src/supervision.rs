@@ -6,8 +6,8 @@
 //! systemd kills and restarts a stalled process. Outside systemd (no `NOTIFY_SOCKET`) every
 //! call is a no-op.
 
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -173,7 +173,8 @@ pub type StatusLine = Box<dyn Fn(f64) -> String + Send>;
 pub struct Supervisor {
     heartbeat: Heartbeat,
     watchdog: Option<Watchdog>,
-    status: Option<StatusThread>,
+    status_line: Arc<Mutex<Option<StatusLine>>>,
+    _status: Option<StatusThread>,
     stall: Option<Arc<AtomicBool>>,
     stopping: AtomicBool,
 }
@@ -195,28 +196,34 @@ impl Supervisor {
             Ok(fault) if !fault.is_empty() => return Err(SupervisionError::UnknownFault(fault)),
             _ => None,
         };
+        // Both threads start here, before the process applies its real-time options to the
+        // calling thread, so they stay in the normal scheduling class.
         let heartbeat = Heartbeat::new();
         let watchdog = Watchdog::start(&heartbeat);
         if let Some(watchdog) = &watchdog {
             tracing::info!(interval = ?watchdog.interval, "systemd watchdog enabled");
         }
+        let status_line = Arc::new(Mutex::new(None));
+        let status = std::env::var_os("NOTIFY_SOCKET")
+            .map(|_| StatusThread::start(&heartbeat, status_line.clone()));
         Ok(Self {
             heartbeat,
             watchdog,
-            status: None,
+            status_line,
+            _status: status,
             stall,
             stopping: AtomicBool::new(false),
         })
     }
 
     /// `READY=1` with a first status line; from now on the loop must beat. Under systemd,
-    /// `line` is then refreshed every two seconds by a status thread.
+    /// `line` is then refreshed every two seconds by the status thread.
     pub fn ready(&mut self, first: &str, line: StatusLine) {
         self.heartbeat.beat();
         notify_ready(first);
         tracing::info!(status = first, "ready");
-        if std::env::var_os("NOTIFY_SOCKET").is_some() {
-            self.status = Some(StatusThread::start(&self.heartbeat, line));
+        if let Ok(mut slot) = self.status_line.lock() {
+            *slot = Some(line);
         }
     }
 
@@ -276,7 +283,7 @@ impl std::fmt::Debug for StatusThread {
 }
 
 impl StatusThread {
-    fn start(heartbeat: &Heartbeat, line: StatusLine) -> Self {
+    fn start(heartbeat: &Heartbeat, line: Arc<Mutex<Option<StatusLine>>>) -> Self {
         let stop = Arc::new(AtomicBool::new(false));
         let heartbeat = heartbeat.clone();
         let thread = {
@@ -295,7 +302,13 @@ impl StatusThread {
                         let rate = (now - last) as f64 / since.elapsed().as_secs_f64().max(1e-3);
                         last = now;
                         since = std::time::Instant::now();
-                        notify_status(&line(rate));
+                        let text = match line.lock() {
+                            Ok(line) => line.as_ref().map(|line| line(rate)),
+                            Err(_) => None,
+                        };
+                        if let Some(text) = text {
+                            notify_status(&text);
+                        }
                     }
                 })
                 .ok()

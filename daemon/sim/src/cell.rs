@@ -9,6 +9,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use nalgebra::{Isometry3, Translation3, Vector3, Vector6};
 use serde::Deserialize;
@@ -20,7 +21,7 @@ use vservo_math::robot::{
     IkOptions, JointLag, JointVector, KinematicsError, RobotModel, SerialArm,
 };
 use vservo_messages::{MAX_JOINTS, MessageError, Services, SimTruth, open_node};
-use vservo_runtime::{ConfigFileError, RealtimeConfig, apply_realtime};
+use vservo_runtime::{ConfigFileError, RealtimeConfig, SupervisionError, Supervisor, apply_realtime};
 
 use crate::ScenarioError;
 use crate::amplifier::cell::SimulatedJoints;
@@ -53,6 +54,8 @@ pub enum CellError {
     },
     #[error(transparent)]
     Messages(#[from] MessageError),
+    #[error(transparent)]
+    Supervision(#[from] SupervisionError),
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -410,6 +413,7 @@ pub fn run_on<T: CanTransport + Send + 'static>(
     open: impl FnMut() -> Result<T, CanError>,
     stop: impl Fn() -> bool,
 ) -> Result<CellStats, CellError> {
+    let mut supervisor = Supervisor::start()?;
     apply_realtime(&config.realtime);
     let (node, cleaned) = open_node(&config.node_name)?;
     if cleaned > 0 {
@@ -435,12 +439,32 @@ pub fn run_on<T: CanTransport + Send + 'static>(
         truth = truth_out.service(),
         "simulated cell running"
     );
+    // Ready: the truth service is open and every simulated drive is on the bus.
+    let overruns = Arc::new(AtomicU64::new(0));
+    {
+        let overruns = overruns.clone();
+        let drives = drives.amplifiers.len();
+        supervisor.ready(
+            &format!(
+                "simulated cell: {drives} drives on {}; publishing the truth",
+                config.interface
+            ),
+            Box::new(move |rate| {
+                format!(
+                    "simulated cell: {drives} drives; {rate:.0} Hz; {} overruns",
+                    overruns.load(Ordering::Relaxed)
+                )
+            }),
+        );
+    }
     let start_ns = clock.now_ns();
     let mut timer = CycleTimer::new(config.period_ns, start_ns);
     let mut stats = CellStats::default();
     let count = config.joints.joints.len();
     let mut q = [0.0; MAX_JOINTS];
     while !stop() {
+        supervisor.beat();
+        overruns.store(timer.overruns(), Ordering::Relaxed);
         let deadline = timer.wait(clock.as_ref());
         stats.max_late_ns = stats
             .max_late_ns
@@ -468,6 +492,7 @@ pub fn run_on<T: CanTransport + Send + 'static>(
         truth_out.send_copy(truth)?;
         stats.cycles += 1;
     }
+    supervisor.stopping();
     stats.overruns = timer.overruns();
     let mut failure = None;
     for (joint, amplifier) in config.joints.joints.iter().zip(drives.amplifiers) {

@@ -113,6 +113,7 @@ fn track(driver: &mut JointDriver<UserBusMember>, goal: &[f64]) -> JointStates {
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
         session: 0,
+        session_start_ns: 0,
         sequence: states.last_sequence.map_or(1, |s| s + 1),
         capture_time_ns,
         increments,

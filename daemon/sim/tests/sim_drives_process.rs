@@ -63,6 +63,7 @@ fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
         let capture_time_ns = driver.now_ns();
         driver.submit(SetPoint {
             session: 0,
+            session_start_ns: 0,
             sequence,
             capture_time_ns,
             increments,

@@ -7,6 +7,8 @@
 //! time.
 
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 use nalgebra::{Point3, Vector3};
@@ -20,7 +22,7 @@ use vservo_messages::{
     PoseEstimate, Services, Shutdown, Sleeper, Stamp, Text, TrackedFeatures, TrackerCommand,
     TrackerRequest, TrackerResponse, TrackingState, Wake, monotonic_now_ns, open_node,
 };
-use vservo_runtime::{RealtimeConfig, apply_realtime};
+use vservo_runtime::{RealtimeConfig, SupervisionError, Supervisor, apply_realtime};
 
 use crate::{FrameRef, TrackOutput, TrackStatus, Tracker, TrackerConfig, TrackerError};
 
@@ -205,6 +207,8 @@ pub enum ProcessError {
     Messages(#[from] MessageError),
     #[error("cannot build the tracker")]
     Tracker(#[from] TrackerError),
+    #[error(transparent)]
+    Supervision(#[from] SupervisionError),
 }
 
 /// What the process did, printed on exit.
@@ -575,10 +579,56 @@ impl TrackerProcess {
 /// The whole process: real-time options, node, services, then track every frame until
 /// SIGTERM/SIGINT.
 pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<ProcessStats, ProcessError> {
+    let mut supervisor = Supervisor::start()?;
     apply_realtime(&config.realtime);
     let mut process = TrackerProcess::new(config)?;
-    while process.step(shutdown)? != Step::Shutdown {}
+    let shown = Arc::new(Shown::default());
+    {
+        let shown = shown.clone();
+        supervisor.ready(
+            &format!("waiting for frames; {} holes", config.holes.len()),
+            Box::new(move |rate| shown.line(rate)),
+        );
+    }
+    loop {
+        supervisor.beat();
+        if process.step(shutdown)? == Step::Shutdown {
+            break;
+        }
+        shown.record(&process.stats, process.last_features.tracking_state);
+    }
+    supervisor.stopping();
     Ok(process.stats())
+}
+
+/// What the status line shows: stored by the loop (relaxed atomics, no allocation), read by
+/// the status thread.
+#[derive(Debug, Default)]
+struct Shown {
+    tracking_state: AtomicU32,
+    processed: AtomicU64,
+    stalls: AtomicU64,
+    rejected: AtomicU64,
+}
+
+impl Shown {
+    fn record(&self, stats: &ProcessStats, tracking_state: u32) {
+        self.tracking_state.store(tracking_state, Ordering::Relaxed);
+        self.processed.store(stats.processed, Ordering::Relaxed);
+        self.stalls.store(stats.stalls, Ordering::Relaxed);
+        self.rejected.store(stats.rejected, Ordering::Relaxed);
+    }
+
+    fn line(&self, loop_hz: f64) -> String {
+        let state = TrackingState::from_code(self.tracking_state.load(Ordering::Relaxed))
+            .map_or_else(|| "unknown".to_owned(), |state| format!("{state:?}").to_lowercase());
+        format!(
+            "{state}; {loop_hz:.0} wake-ups/s; {} frames tracked, {} stalls, {} rejected",
+            self.processed.load(Ordering::Relaxed),
+            self.stalls.load(Ordering::Relaxed),
+            self.rejected.load(Ordering::Relaxed)
+        )
+    }
 }
 
 #[cfg(test)]

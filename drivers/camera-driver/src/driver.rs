@@ -16,7 +16,10 @@ use vservo_messages::{
 
 use crate::config::{DriverConfig, SourceConfig};
 use crate::sim_source::{SimSource, SimSourceError};
-use vservo_runtime::apply_realtime;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use vservo_runtime::{SupervisionError, Supervisor, apply_realtime};
 use vservo_sim::scene::Scene;
 
 /// Errors that end the camera process.
@@ -24,6 +27,8 @@ use vservo_sim::scene::Scene;
 pub enum DriverError {
     #[error(transparent)]
     Messages(#[from] MessageError),
+    #[error(transparent)]
+    Supervision(#[from] SupervisionError),
     #[error("the frame source failed")]
     Camera(#[from] CameraError),
     #[error("cannot loan a {bytes}-byte frame sample on {service:?}")]
@@ -86,6 +91,23 @@ pub struct PublishSettings {
     pub source_kind: SourceKind,
     pub source_id: u32,
     pub stall_timeout: Duration,
+}
+
+/// What the status line shows: stored by the publish loop (relaxed atomics, no
+/// allocation), read by the status thread.
+#[derive(Debug, Default)]
+pub struct Shown {
+    pub published: AtomicU64,
+    pub stalls: AtomicU64,
+    pub dropped: AtomicU64,
+}
+
+impl Shown {
+    fn record(&self, stats: &DriverStats) {
+        self.published.store(stats.published, Ordering::Relaxed);
+        self.stalls.store(stats.stalls, Ordering::Relaxed);
+        self.dropped.store(stats.dropped, Ordering::Relaxed);
+    }
 }
 
 /// Opens the configured source; the `sim` source subscribes to the truth on `services` and
@@ -154,6 +176,8 @@ pub fn publish_frames(
     outlet: &Outlet<[u8], vservo_messages::FrameHeader>,
     settings: &PublishSettings,
     shutdown: &Shutdown,
+    supervisor: &Supervisor,
+    shown: &Shown,
 ) -> Result<DriverStats, DriverError> {
     let format: FrameFormat = source.format();
     let frame_bytes = format.stride as usize * format.height as usize;
@@ -162,6 +186,8 @@ pub fn publish_frames(
     let mut last_frame_at = Instant::now();
     let mut stalled = false;
     while !shutdown.requested() {
+        supervisor.beat();
+        shown.record(&stats);
         let mut sample = outlet
             .publisher
             .loan_slice_uninit(frame_bytes)
@@ -261,6 +287,7 @@ fn wait_for_subscribers(
     wanted: usize,
     patience: Duration,
     shutdown: &Shutdown,
+    supervisor: &Supervisor,
 ) -> Result<bool, DriverError> {
     if wanted == 0 || subscribers() >= wanted {
         return Ok(true);
@@ -274,6 +301,7 @@ fn wait_for_subscribers(
         .map_err(|source| MessageError::Wait(Box::new(source)))?;
     let start = Instant::now();
     loop {
+        supervisor.beat();
         if shutdown.take() {
             return Ok(false);
         }
@@ -295,6 +323,7 @@ fn wait_for_subscribers(
 
 /// The whole process: real-time options, node, frame service, source, publish loop.
 pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, DriverError> {
+    let mut supervisor = Supervisor::start()?;
     apply_realtime(&config.realtime);
     let (node, cleaned) = open_node(&config.node_name)?;
     if cleaned > 0 {
@@ -342,11 +371,30 @@ pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, Dr
         "camera open"
     );
     let outlet = frames.slice_outlet(format.stride as usize * format.height as usize)?;
+    // Ready: the frame service is open and the source is streaming (before waiting for
+    // subscribers, which start after this unit).
+    let shown = Arc::new(Shown::default());
+    {
+        let shown = shown.clone();
+        let (width, height) = (format.width, format.height);
+        supervisor.ready(
+            &format!("streaming {width}x{height} ({source_kind:?} source)"),
+            Box::new(move |rate| {
+                format!(
+                    "streaming {width}x{height}; {rate:.1} frames/s; {} published, {} dropped, {} stalls",
+                    shown.published.load(Ordering::Relaxed),
+                    shown.dropped.load(Ordering::Relaxed),
+                    shown.stalls.load(Ordering::Relaxed)
+                )
+            }),
+        );
+    }
     if !wait_for_subscribers(
         || frames.subscribers(),
         config.wait_for_subscribers,
         config.subscriber_patience,
         shutdown,
+        &supervisor,
     )? {
         return Ok(DriverStats {
             shut_down: true,
@@ -362,6 +410,8 @@ pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, Dr
             stall_timeout: config.stall_timeout,
         },
         shutdown,
+        &supervisor,
+        &shown,
     )
 }
 

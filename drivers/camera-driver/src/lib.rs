@@ -11,5 +11,7 @@ pub mod driver;
 pub mod sim_source;
 
 pub use config::{ConfigError, DriverConfig, SourceConfig};
-pub use driver::{DriverError, DriverStats, PublishSettings, open_source, publish_frames, run};
+pub use driver::{
+    DriverError, DriverStats, PublishSettings, Shown, open_source, publish_frames, run,
+};
 pub use sim_source::{SimSource, SimSourceError, object_in_camera};

@@ -148,6 +148,7 @@ pub fn follows_a_trajectory<T: CanTransport + Send + 'static>(
             let capture_time_ns = driver.now_ns();
             driver.submit(SetPoint {
                 session: 0,
+                session_start_ns: 0,
                 sequence,
                 capture_time_ns,
                 increments,
@@ -205,6 +206,7 @@ pub fn track<T: CanTransport>(
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
         session: 0,
+        session_start_ns: 0,
         sequence: states.last_sequence.map_or(1, |s| s + 1),
         capture_time_ns,
         increments,
@@ -432,6 +434,7 @@ pub fn drives_stop_when_the_master_falls_silent<T: CanTransport + Send + 'static
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
         session: 0,
+        session_start_ns: 0,
         sequence: 1,
         capture_time_ns,
         increments,
@@ -500,6 +503,7 @@ pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'stati
         }
         driver.submit(SetPoint {
             session: 0,
+            session_start_ns: 0,
             sequence,
             capture_time_ns,
             increments,
@@ -539,6 +543,7 @@ pub fn a_hold_drops_the_rest_of_the_goal<T: CanTransport + Send + 'static>(
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
         session: 0,
+        session_start_ns: 0,
         sequence: 1,
         capture_time_ns,
         increments,
@@ -580,6 +585,7 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
         session: 0,
+        session_start_ns: 0,
         sequence: 7,
         capture_time_ns,
         increments,
@@ -610,6 +616,7 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     let held = driver.states().commanded[0];
     driver.submit(SetPoint {
         session: 0,
+        session_start_ns: 0,
         sequence: 8,
         capture_time_ns,
         increments,
@@ -621,6 +628,7 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     driver.resume();
     driver.submit(SetPoint {
         session: 0,
+        session_start_ns: 0,
         sequence: 9,
         capture_time_ns,
         increments,
