@@ -447,3 +447,161 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     }
     let _ = std::fs::remove_dir_all(&directory);
 }
+
+/// Restart safety (docs/operations.md, "Faults and recovery"): a controller keeps streaming
+/// set points of its servoing session while the joint driver is killed (SIGKILL) and started
+/// again; the new driver follows none of them — it holds, waiting, and the joints do not move
+/// — until a session that began after it took over (the operator's next `start`), which it
+/// follows at once.
+#[test]
+fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
+    const HELD_STATES: usize = 100;
+    let id = std::process::id();
+    let bus = format!("joints-restart-{id}");
+    let namespace = format!("vservo-test-joints-restart-{id}");
+    let directory = std::env::temp_dir().join(format!("vservo-joints-restart-{id}"));
+    let config_path = write_config(&directory, &bus);
+    let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
+
+    let (node, _) = open_node("joints-restart-controller").expect("node");
+    let services = Services::new(&node, &namespace);
+    let states = services.joint_states().unwrap().inlet().unwrap();
+    let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
+    let shutdown = Shutdown::install().unwrap();
+    let waitset = waitset().unwrap();
+    let _states_guard = waitset.attach_notification(&states.listener).unwrap();
+    let _signal_guard = waitset.attach_notification(&shutdown).unwrap();
+    let initial: Vec<f64> = joints_config
+        .joints
+        .iter()
+        .map(|joint| 0.5 * (joint.lower + joint.upper))
+        .collect();
+    let drives = SimulatedJoints::spawn(
+        &joints_config,
+        &initial,
+        JointLag::new(0.02).unwrap(),
+        Arc::new(MonotonicClock),
+        || ShmBusMember::open(&bus),
+    )
+    .unwrap();
+    let start_driver = || {
+        Command::new(env!("CARGO_BIN_EXE_vservo-joints"))
+            .arg("--config")
+            .arg(&config_path)
+            .args(["--namespace", &namespace])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start vservo-joints")
+    };
+
+    // The controller's stream: one set point every 10 ms, whatever the driver does.
+    let publish = |session: u32, session_start_ns: u64, sequence: u64| {
+        let now = monotonic_now_ns();
+        let mut set_point = JointSetpoint {
+            stamp: Stamp {
+                sequence,
+                capture_time_ns: now,
+            },
+            setpoint_sequence: sequence,
+            publish_time_ns: now,
+            count: JOINTS as u32,
+            session,
+            session_start_ns,
+            ..JointSetpoint::default()
+        };
+        set_point.increments[..JOINTS].fill(INCREMENT_RAD / 4.0);
+        set_points.send_copy(set_point).unwrap();
+    };
+    let started = Instant::now();
+    // Session 0: listen only.
+    let stream_for = |received: &mut Vec<JointState>,
+                          session: u32,
+                          session_start_ns: u64,
+                          sequence: &mut u64,
+                          until: &dyn Fn(&[JointState]) -> bool| {
+        while !until(received) {
+            assert!(started.elapsed() < PATIENCE * 2, "stuck: {:?}", received.last());
+            if session != 0 {
+                *sequence += 1;
+                publish(session, session_start_ns, *sequence);
+            }
+            if let Wake::Shutdown =
+                wait(&waitset, &[&states.listener], &shutdown, Duration::from_millis(10)).unwrap()
+            {
+                panic!("the test itself was interrupted");
+            }
+            while let Some(sample) = states.subscriber.receive().unwrap() {
+                received.push(*sample.payload());
+            }
+        }
+    };
+    let stream = |state: &JointState| JointStreamState::from_code(state.stream_state);
+
+    // Session 7, begun once the first driver runs (its first state): it follows it.
+    let mut first = KillOnDrop(Some(start_driver()));
+    let mut sequence = 0;
+    let mut received = Vec::new();
+    stream_for(&mut received, 0, 0, &mut sequence, &|states| !states.is_empty());
+    let session_7_start = monotonic_now_ns();
+    stream_for(&mut received, 7, session_7_start, &mut sequence, &|states| {
+        states
+            .last()
+            .is_some_and(|s| s.applied.sequence >= 20 && stream(s) == Some(JointStreamState::Fresh))
+    });
+    let moved = received.last().unwrap().positions[0] - initial[0];
+    assert!(moved > 0.001, "the first driver moved only {moved} rad");
+
+    // SIGKILL: no controlled stop; then a new driver while session 7 streams on.
+    let mut child = first.0.take().unwrap();
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // States the first driver published before it died are not the second one's.
+    while states.subscriber.receive().unwrap().is_some() {}
+    let mut second = KillOnDrop(Some(start_driver()));
+    let mut after_restart = Vec::new();
+    stream_for(&mut after_restart, 7, session_7_start, &mut sequence, &|states| {
+        states.len() >= HELD_STATES
+    });
+    let held_at = after_restart[0].positions;
+    for state in &after_restart {
+        assert_eq!(
+            stream(state),
+            Some(JointStreamState::Waiting),
+            "the restarted driver took up the old session: {state:?}"
+        );
+        assert_eq!(state.applied.sequence, 0, "applied a set point: {state:?}");
+        for joint in 0..JOINTS {
+            assert!(
+                (state.positions[joint] - held_at[joint]).abs() < 1e-5,
+                "joint {joint} moved before start: {} → {}",
+                held_at[joint],
+                state.positions[joint]
+            );
+        }
+    }
+
+    // The operator's `start`: session 8 begins now, its sequence from 1; the driver follows.
+    let session_8_start = monotonic_now_ns();
+    let mut sequence_8 = 0;
+    let mut resumed = Vec::new();
+    stream_for(&mut resumed, 8, session_8_start, &mut sequence_8, &|states| {
+        states
+            .last()
+            .is_some_and(|s| s.applied.sequence >= 20 && stream(s) == Some(JointStreamState::Fresh))
+    });
+    let resumed_by = resumed.last().unwrap().positions[0] - held_at[0];
+    assert!(resumed_by > 0.001, "moved only {resumed_by} rad after start");
+    println!(
+        "restart: first driver moved {moved:.4} rad; {} states held after the restart while session 7 streamed; session 8 moved {resumed_by:.4} rad",
+        after_restart.len()
+    );
+
+    let child = second.0.take().unwrap();
+    terminate(&child);
+    let (status, stdout) = exit_of(child);
+    assert!(status.success(), "vservo-joints: {status:?} {stdout}");
+    for amplifier in drives.amplifiers {
+        amplifier.shut_down().unwrap();
+    }
+    let _ = std::fs::remove_dir_all(&directory);
+}
