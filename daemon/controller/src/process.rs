@@ -4,12 +4,12 @@
 //! step per frame whose features and pose both arrived, and publish the set point, then the
 //! commanded camera screw.
 
-use vservo_messages::{
-    ControllerState, MessageError, PoseEstimate, Services, Shutdown, TrackedFeatures, Wake, monotonic_now_ns,
-    open_node, wait, waitset,
-};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
+use vservo_messages::{
+    ControllerState, MessageError, PoseEstimate, Services, Shutdown, TrackedFeatures, Wake,
+    monotonic_now_ns, open_node, wait, waitset,
+};
 
 use vservo_runtime::{SupervisionError, Supervisor, apply_realtime};
 

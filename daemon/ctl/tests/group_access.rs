@@ -115,7 +115,12 @@ fn vservoctl_works_for_the_group_and_refuses_everyone_else() {
         (&member, vec!["--groups", group.as_str()]),
         (&other, vec![]),
     ] {
-        let mut args = vec!["--system", "--no-create-home", "--shell", "/usr/sbin/nologin"];
+        let mut args = vec![
+            "--system",
+            "--no-create-home",
+            "--shell",
+            "/usr/sbin/nologin",
+        ];
         args.extend(groups);
         args.push(user);
         checked("useradd", &args);
@@ -126,7 +131,10 @@ fn vservoctl_works_for_the_group_and_refuses_everyone_else() {
     let root = directory.join("iceoryx2");
     std::fs::create_dir_all(&bin).unwrap();
     std::fs::create_dir_all(&root).unwrap();
-    checked("chmod", &["0755", directory.to_str().unwrap(), bin.to_str().unwrap()]);
+    checked(
+        "chmod",
+        &["0755", directory.to_str().unwrap(), bin.to_str().unwrap()],
+    );
     checked(
         "chown",
         &[&format!("{service}:{group}"), root.to_str().unwrap()],
@@ -143,7 +151,10 @@ fn vservoctl_works_for_the_group_and_refuses_everyone_else() {
         &[&format!("{service}:{group}"), installed.to_str().unwrap()],
     );
     checked("chmod", &["4750", installed.to_str().unwrap()]);
-    checked("chmod", &["0755", plain.to_str().unwrap(), server.to_str().unwrap()]);
+    checked(
+        "chmod",
+        &["0755", plain.to_str().unwrap(), server.to_str().unwrap()],
+    );
     if remove_etc_vservo {
         std::fs::create_dir_all("/etc/vservo").unwrap();
     }
@@ -209,7 +220,11 @@ exit 0
     );
 
     assert_eq!(code("member"), 0, "member: {}", text("member.out"));
-    assert!(text("member.out").contains("idle"), "{}", text("member.out"));
+    assert!(
+        text("member.out").contains("idle"),
+        "{}",
+        text("member.out")
+    );
     // The kernel refuses the non-member: mode 4750, not in the group.
     assert_ne!(code("other"), 0, "other: {}", text("other.out"));
     assert!(

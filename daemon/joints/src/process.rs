@@ -12,13 +12,13 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_messages::{
     BusStatistics, Inlet, JointSetpoint, JointState, JointStreamState, LatencyStatistics,
     MessageError, Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
 };
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realtime};
 
@@ -365,54 +365,45 @@ pub struct Shown {
     /// 1 when the master is operational.
     operational: AtomicU64,
     faulted: AtomicU64,
-    missed_cycles: AtomicU64,
+    overruns: AtomicU64,
 }
 
 impl Shown {
     fn record(&self, states: &JointStates) {
         self.stream
-            .store(stream_code(states.stream) as u64, Ordering::Relaxed);
+            .store(u64::from(stream_code(states.stream)), Ordering::Relaxed);
         self.operational.store(
             u64::from(states.mode == crate::master::MasterMode::Operational),
             Ordering::Relaxed,
         );
         self.faulted
             .store(u64::from(states.fault.is_some()), Ordering::Relaxed);
-        self.missed_cycles
-            .store(states.bus.missed_cycles, Ordering::Relaxed);
+        self.overruns.store(states.bus.overruns, Ordering::Relaxed);
     }
 
     /// The `STATUS=` line at `rate_hz` cycles per second.
     pub fn line(&self, rate_hz: f64) -> String {
-        let stream = match self.stream.load(Ordering::Relaxed) {
-            0 => "waiting for set points (start)",
-            1 => "following set points",
-            2 => "holding (stale set points)",
-            _ => "stopped (operator start resumes)",
+        let code = self.stream.load(Ordering::Relaxed) as u32;
+        let stream = match JointStreamState::from_code(code) {
+            Some(JointStreamState::Waiting) | None => "waiting for set points (start)",
+            Some(JointStreamState::Fresh) => "following set points",
+            Some(JointStreamState::Holding) => "holding (stale set points)",
+            Some(JointStreamState::Stopped) => "stopped (operator start resumes)",
         };
         format!(
-            "{}; {stream}; cycle {rate_hz:.0} Hz; {} missed cycles{}",
+            "{}; {stream}; cycle {rate_hz:.0} Hz; {} overruns{}",
             if self.operational.load(Ordering::Relaxed) == 1 {
                 "drives operational"
             } else {
                 "drives not operational"
             },
-            self.missed_cycles.load(Ordering::Relaxed),
+            self.overruns.load(Ordering::Relaxed),
             if self.faulted.load(Ordering::Relaxed) == 1 {
                 "; DRIVE FAULT"
             } else {
                 ""
             }
         )
-    }
-}
-
-fn stream_code(stream: StreamState) -> u8 {
-    match stream {
-        StreamState::Waiting => 0,
-        StreamState::Fresh => 1,
-        StreamState::Holding => 2,
-        StreamState::Stopped => 3,
     }
 }
 

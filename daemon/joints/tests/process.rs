@@ -515,18 +515,27 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     let started = Instant::now();
     // Session 0: listen only.
     let stream_for = |received: &mut Vec<JointState>,
-                          session: u32,
-                          session_start_ns: u64,
-                          sequence: &mut u64,
-                          until: &dyn Fn(&[JointState]) -> bool| {
+                      session: u32,
+                      session_start_ns: u64,
+                      sequence: &mut u64,
+                      until: &dyn Fn(&[JointState]) -> bool| {
         while !until(received) {
-            assert!(started.elapsed() < PATIENCE * 2, "stuck: {:?}", received.last());
+            assert!(
+                started.elapsed() < PATIENCE * 2,
+                "stuck: {:?}",
+                received.last()
+            );
             if session != 0 {
                 *sequence += 1;
                 publish(session, session_start_ns, *sequence);
             }
-            if let Wake::Shutdown =
-                wait(&waitset, &[&states.listener], &shutdown, Duration::from_millis(10)).unwrap()
+            if let Wake::Shutdown = wait(
+                &waitset,
+                &[&states.listener],
+                &shutdown,
+                Duration::from_millis(10),
+            )
+            .unwrap()
             {
                 panic!("the test itself was interrupted");
             }
@@ -541,13 +550,21 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     let mut first = KillOnDrop(Some(start_driver()));
     let mut sequence = 0;
     let mut received = Vec::new();
-    stream_for(&mut received, 0, 0, &mut sequence, &|states| !states.is_empty());
-    let session_7_start = monotonic_now_ns();
-    stream_for(&mut received, 7, session_7_start, &mut sequence, &|states| {
-        states
-            .last()
-            .is_some_and(|s| s.applied.sequence >= 20 && stream(s) == Some(JointStreamState::Fresh))
+    stream_for(&mut received, 0, 0, &mut sequence, &|states| {
+        !states.is_empty()
     });
+    let session_7_start = monotonic_now_ns();
+    stream_for(
+        &mut received,
+        7,
+        session_7_start,
+        &mut sequence,
+        &|states| {
+            states.last().is_some_and(|s| {
+                s.applied.sequence >= 20 && stream(s) == Some(JointStreamState::Fresh)
+            })
+        },
+    );
     let moved = received.last().unwrap().positions[0] - initial[0];
     assert!(moved > 0.001, "the first driver moved only {moved} rad");
 
@@ -559,9 +576,13 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     while states.subscriber.receive().unwrap().is_some() {}
     let mut second = KillOnDrop(Some(start_driver()));
     let mut after_restart = Vec::new();
-    stream_for(&mut after_restart, 7, session_7_start, &mut sequence, &|states| {
-        states.len() >= HELD_STATES
-    });
+    stream_for(
+        &mut after_restart,
+        7,
+        session_7_start,
+        &mut sequence,
+        &|states| states.len() >= HELD_STATES,
+    );
     let held_at = after_restart[0].positions;
     for state in &after_restart {
         assert_eq!(
@@ -584,13 +605,22 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     let session_8_start = monotonic_now_ns();
     let mut sequence_8 = 0;
     let mut resumed = Vec::new();
-    stream_for(&mut resumed, 8, session_8_start, &mut sequence_8, &|states| {
-        states
-            .last()
-            .is_some_and(|s| s.applied.sequence >= 20 && stream(s) == Some(JointStreamState::Fresh))
-    });
+    stream_for(
+        &mut resumed,
+        8,
+        session_8_start,
+        &mut sequence_8,
+        &|states| {
+            states.last().is_some_and(|s| {
+                s.applied.sequence >= 20 && stream(s) == Some(JointStreamState::Fresh)
+            })
+        },
+    );
     let resumed_by = resumed.last().unwrap().positions[0] - held_at[0];
-    assert!(resumed_by > 0.001, "moved only {resumed_by} rad after start");
+    assert!(
+        resumed_by > 0.001,
+        "moved only {resumed_by} rad after start"
+    );
     println!(
         "restart: first driver moved {moved:.4} rad; {} states held after the restart while session 7 streamed; session 8 moved {resumed_by:.4} rad",
         after_restart.len()

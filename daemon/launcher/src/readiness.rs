@@ -15,11 +15,9 @@ pub fn service_published_by(full_name: &str, pid: u32) -> bool {
     let Ok(config) = vservo_messages::ipc_config() else {
         return false;
     };
-    let Ok(Some(details)) = ipc::Service::details(
-        &name,
-        config,
-        MessagingPattern::PublishSubscribe,
-    ) else {
+    let Ok(Some(details)) =
+        ipc::Service::details(&name, config, MessagingPattern::PublishSubscribe)
+    else {
         return false;
     };
     details.dynamic_details.is_some_and(|dynamic| {

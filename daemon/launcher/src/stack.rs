@@ -533,6 +533,11 @@ fn spawn(process: &PlannedProcess, namespace: &str) -> Result<Running, LaunchErr
         .arg(&process.config)
         .arg("--namespace")
         .arg(namespace)
+        // The children are not the service manager's units: their READY=1 and watchdog
+        // pings must not reach a unit that runs `vservo up` itself.
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("WATCHDOG_USEC")
+        .env_remove("WATCHDOG_PID")
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())

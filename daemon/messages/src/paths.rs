@@ -190,7 +190,11 @@ mod tests {
             std::env::temp_dir().join(format!("vservo-ipc-settings-{}", std::process::id()));
         std::fs::create_dir_all(&directory).unwrap();
         let file = directory.join("ipc.toml");
-        std::fs::write(&file, "root = \"/run/vservo/iceoryx2/\"\nprefix = \"vservo_\"\n").unwrap();
+        std::fs::write(
+            &file,
+            "root = \"/run/vservo/iceoryx2/\"\nprefix = \"vservo_\"\n",
+        )
+        .unwrap();
 
         let none = |_: &str| None;
         let (settings, origin) = resolve_settings(none, &file).unwrap().unwrap();

@@ -169,7 +169,6 @@ pub type StatusLine = Box<dyn Fn(f64) -> String + Send>;
 /// One process's side of the service manager: readiness, the heartbeat-gated watchdog, the
 /// periodic status line, stopping, and the fault-injection hook. Dropping it sends
 /// `STOPPING=1` and ends its threads.
-#[derive(Debug)]
 pub struct Supervisor {
     heartbeat: Heartbeat,
     watchdog: Option<Watchdog>,
@@ -253,6 +252,16 @@ impl Supervisor {
     /// Whether the service manager's watchdog is being fed.
     pub fn watchdog_enabled(&self) -> bool {
         self.watchdog.is_some()
+    }
+}
+
+impl std::fmt::Debug for Supervisor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Supervisor")
+            .field("beats", &self.heartbeat.count())
+            .field("watchdog", &self.watchdog)
+            .field("fault_injection", &self.stall.is_some())
+            .finish_non_exhaustive()
     }
 }
 
@@ -407,7 +416,11 @@ mod tests {
         let stalled_at = supervisor.heartbeat().count();
         let pings_at = pings.load(Ordering::Relaxed);
         std::thread::sleep(Duration::from_millis(200));
-        assert_eq!(supervisor.heartbeat().count(), stalled_at, "the loop went on");
+        assert_eq!(
+            supervisor.heartbeat().count(),
+            stalled_at,
+            "the loop went on"
+        );
         assert!(
             pings.load(Ordering::Relaxed) <= pings_at + 1,
             "pinged while stalled"

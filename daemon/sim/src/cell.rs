@@ -21,7 +21,9 @@ use vservo_math::robot::{
     IkOptions, JointLag, JointVector, KinematicsError, RobotModel, SerialArm,
 };
 use vservo_messages::{MAX_JOINTS, MessageError, Services, SimTruth, open_node};
-use vservo_runtime::{ConfigFileError, RealtimeConfig, SupervisionError, Supervisor, apply_realtime};
+use vservo_runtime::{
+    ConfigFileError, RealtimeConfig, SupervisionError, Supervisor, apply_realtime,
+};
 
 use crate::ScenarioError;
 use crate::amplifier::cell::SimulatedJoints;

@@ -621,7 +621,10 @@ impl Shown {
 
     fn line(&self, loop_hz: f64) -> String {
         let state = TrackingState::from_code(self.tracking_state.load(Ordering::Relaxed))
-            .map_or_else(|| "unknown".to_owned(), |state| format!("{state:?}").to_lowercase());
+            .map_or_else(
+                || "unknown".to_owned(),
+                |state| format!("{state:?}").to_lowercase(),
+            );
         format!(
             "{state}; {loop_hz:.0} wake-ups/s; {} frames tracked, {} stalls, {} rejected",
             self.processed.load(Ordering::Relaxed),

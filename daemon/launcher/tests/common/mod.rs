@@ -166,19 +166,22 @@ impl Bench {
     /// iceoryx2 nodes (alive or dead) that belong to one of `pids`.
     pub fn nodes_of(&self, pids: &[u32]) -> usize {
         let mut count = 0;
-        Node::<ipc::Service>::list(vservo_messages::ipc_config().expect("iceoryx2 paths"), |state| {
-            let details = match &state {
-                NodeState::Alive(view) => view.details().clone(),
-                NodeState::Dead(view) => view.details().clone(),
-                _ => None,
-            };
-            if details.is_some_and(|d| {
-                u32::try_from(d.process_id().value()).is_ok_and(|pid| pids.contains(&pid))
-            }) {
-                count += 1;
-            }
-            CallbackProgression::Continue
-        })
+        Node::<ipc::Service>::list(
+            vservo_messages::ipc_config().expect("iceoryx2 paths"),
+            |state| {
+                let details = match &state {
+                    NodeState::Alive(view) => view.details().clone(),
+                    NodeState::Dead(view) => view.details().clone(),
+                    _ => None,
+                };
+                if details.is_some_and(|d| {
+                    u32::try_from(d.process_id().value()).is_ok_and(|pid| pids.contains(&pid))
+                }) {
+                    count += 1;
+                }
+                CallbackProgression::Continue
+            },
+        )
         .expect("list iceoryx2 nodes");
         count
     }
