@@ -179,9 +179,11 @@ for attempt in $(seq 200); do
     {as_member} {installed} --namespace {namespace} status >/dev/null 2>&1 && break
     sleep 0.1
 done
-{as_member} {installed} --namespace {namespace} status > {dir}/member.out 2>&1; echo "member $?"
-{as_other} {installed} --namespace {namespace} status > {dir}/other.out 2>&1; echo "other $?"
-{as_other} {plain} --namespace {namespace} status > {dir}/other-plain.out 2>&1; echo "other-plain $?"
+# Each from a shell of the user: setpriv still holds root's capabilities when it execs, which
+# would get past the kernel's permission check.
+{as_member} sh -c '{installed} --namespace {namespace} status' > {dir}/member.out 2>&1; echo "member $?"
+{as_other} sh -c '{installed} --namespace {namespace} status' > {dir}/other.out 2>&1; echo "other $?"
+{as_other} sh -c '{plain} --namespace {namespace} status' > {dir}/other-plain.out 2>&1; echo "other-plain $?"
 kill $serving; wait $serving
 exit 0
 "#,
