@@ -21,7 +21,9 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use iceoryx2::prelude::{Config, FileName, Path as IoxPath, SemanticString};
+use iceoryx2::prelude::{
+    Config, FileName, LogLevel, Path as IoxPath, SemanticString, set_log_level_from_env_or,
+};
 use serde::Deserialize;
 
 /// The system-wide IPC settings of an installed vservo.
@@ -161,6 +163,8 @@ pub fn ipc_config() -> Result<&'static Config, &'static IpcConfigError> {
     static CONFIG: OnceLock<Result<Config, IpcConfigError>> = OnceLock::new();
     CONFIG
         .get_or_init(|| {
+            // Before iceoryx2 looks for its config files (and warns when there is none).
+            set_log_level_from_env_or(LogLevel::Error);
             let privileged = running_privileged();
             let environment = |name: &str| {
                 if privileged {
