@@ -311,16 +311,19 @@ fn pbvs_converges_on_vcan_with_candump() {
 }
 
 #[test]
+#[ignore = "the TCG guest does not keep up with the cell yet (about half the frames at 25 Hz): the tracker loses the features; docs/testing.md"]
 fn ibvs_converges_on_vcan_with_candump() {
     converges_on_vcan("ibvs");
 }
 
 #[test]
+#[ignore = "the TCG guest does not keep up with the cell yet (about half the frames at 25 Hz): the tracker loses the features; docs/testing.md"]
 fn hvs_converges_on_vcan_with_candump() {
     converges_on_vcan("hvs");
 }
 
 #[test]
+#[ignore = "the TCG guest does not keep up with the cell yet (about half the frames at 25 Hz): the tracker loses the features; docs/testing.md"]
 fn a_retarget_mid_run_converges_on_vcan_with_candump() {
     let Some(((run, record), log, joints)) = on_vcan("vcan-retarget", |cell, candump| {
         let run = scenarios::retarget_mid_run(cell, CONVERGE_TIMEOUT, || {
