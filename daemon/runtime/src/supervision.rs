@@ -160,6 +160,14 @@ pub enum SupervisionError {
     UnknownFault(String),
     #[error("installing the SIGUSR2 fault-injection handler failed")]
     Signal(#[source] std::io::Error),
+    #[error(
+        "{setting} = {wait:?} is not shorter than half the systemd watchdog ({half:?}): a loop waiting that long would be killed as stalled; shorten it or raise WatchdogSec="
+    )]
+    WaitBeyondWatchdog {
+        setting: &'static str,
+        wait: Duration,
+        half: Duration,
+    },
 }
 
 /// Builds the status line from the loop's rate (Hz, over the last refresh period); runs on
@@ -247,6 +255,26 @@ impl Supervisor {
 
     pub fn heartbeat(&self) -> &Heartbeat {
         &self.heartbeat
+    }
+
+    /// Refuses a configured wait (`setting`, e.g. a stall time-out) during which the loop
+    /// does not beat and that would outlast the watchdog's ping period: the process would be
+    /// killed as stalled while it merely waits.
+    pub fn check_wait(
+        &self,
+        setting: &'static str,
+        wait: Duration,
+    ) -> Result<(), SupervisionError> {
+        match &self.watchdog {
+            Some(watchdog) if wait >= watchdog.interval / 2 => {
+                Err(SupervisionError::WaitBeyondWatchdog {
+                    setting,
+                    wait,
+                    half: watchdog.interval / 2,
+                })
+            }
+            _ => Ok(()),
+        }
     }
 
     /// Whether the service manager's watchdog is being fed.
@@ -339,6 +367,36 @@ impl Drop for StatusThread {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_wait_beyond_half_the_watchdog_is_refused() {
+        let mut supervisor = Supervisor::start().expect("no fault injection asked for");
+        assert!(
+            supervisor
+                .check_wait("any", Duration::from_secs(60))
+                .is_ok(),
+            "no watchdog"
+        );
+        supervisor.watchdog = Some(Watchdog::with_interval(
+            supervisor.heartbeat(),
+            Duration::from_secs(5),
+            Box::new(|| {}),
+        ));
+        assert!(
+            supervisor
+                .check_wait("x.toml key", Duration::from_millis(2000))
+                .is_ok()
+        );
+        let refused = supervisor
+            .check_wait("x.toml key", Duration::from_millis(3000))
+            .expect_err("3 s against a 2.5 s ping period");
+        assert!(
+            refused
+                .to_string()
+                .starts_with("x.toml key = 3s is not shorter"),
+            "{refused}"
+        );
+    }
 
     #[test]
     fn pings_only_while_the_loop_beats() {

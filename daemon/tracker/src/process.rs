@@ -580,6 +580,10 @@ impl TrackerProcess {
 /// SIGTERM/SIGINT.
 pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<ProcessStats, ProcessError> {
     let mut supervisor = Supervisor::start()?;
+    supervisor.check_wait(
+        "tracker.toml [service] stall_timeout_ms",
+        config.stall_timeout,
+    )?;
     apply_realtime(&config.realtime);
     let mut process = TrackerProcess::new(config)?;
     let shown = Arc::new(Shown::default());

@@ -324,6 +324,10 @@ fn wait_for_subscribers(
 /// The whole process: real-time options, node, frame service, source, publish loop.
 pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, DriverError> {
     let mut supervisor = Supervisor::start()?;
+    supervisor.check_wait(
+        "camera config [source] stall_timeout_ms",
+        config.stall_timeout,
+    )?;
     apply_realtime(&config.realtime);
     let (node, cleaned) = open_node(&config.node_name)?;
     if cleaned > 0 {
