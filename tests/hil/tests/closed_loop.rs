@@ -33,8 +33,6 @@ const RATE_HZ: f64 = 25.0;
 const STALL_TOLERANCE: Duration = Duration::from_secs(1);
 /// Bounds a hang only: the laws settle in about 1.5 s of cell time.
 const CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
-/// Marker frame sent just before the retarget.
-const RETARGET_MARKER: u16 = 0x7ed;
 /// The last RPDO target of each drive is the joint the arm settled at, within this (rad):
 /// at rest the drives' lag leaves nothing between target and actual but rounding.
 const SETTLED_TARGET_RAD: f64 = 1e-4;
@@ -82,7 +80,6 @@ fn check_cycles(frames: Vec<LoggedFrame>, nodes: &[u8], master_node: u8) -> BusL
                 assert_eq!(frame.data, [0x05], "not operational: {frame:?}")
             }
             Cob::Emergency(n) => panic!("EMCY of node {n} while servoing: {frame:?}"),
-            _ if frame.id == u32::from(RETARGET_MARKER) => {}
             other => panic!("unexpected frame while servoing ({other:?}): {frame:?}"),
         }
     }
@@ -153,11 +150,6 @@ impl BusLog {
                     .collect()
             })
             .collect()
-    }
-
-    /// The first cycle whose closing SYNC follows the frame `index`.
-    fn cycle_after(&self, index: usize) -> usize {
-        self.syncs[1..].partition_point(|&sync| sync < index)
     }
 
     /// SYNC intervals (s): median and largest.
@@ -308,55 +300,4 @@ fn converges_on_vcan(law: &str) {
 #[test]
 fn pbvs_converges_on_vcan_with_candump() {
     converges_on_vcan("pbvs");
-}
-
-#[test]
-#[ignore = "the TCG guest does not keep up with the cell yet (about half the frames at 25 Hz): the tracker loses the features; docs/testing.md"]
-fn ibvs_converges_on_vcan_with_candump() {
-    converges_on_vcan("ibvs");
-}
-
-#[test]
-#[ignore = "the TCG guest does not keep up with the cell yet (about half the frames at 25 Hz): the tracker loses the features; docs/testing.md"]
-fn hvs_converges_on_vcan_with_candump() {
-    converges_on_vcan("hvs");
-}
-
-#[test]
-#[ignore = "the TCG guest does not keep up with the cell yet (about half the frames at 25 Hz): the tracker loses the features; docs/testing.md"]
-fn a_retarget_mid_run_converges_on_vcan_with_candump() {
-    let Some(((run, record), log, joints)) = on_vcan("vcan-retarget", |cell, candump| {
-        let run = scenarios::retarget_mid_run(cell, CONVERGE_TIMEOUT, || {
-            candump.mark(RETARGET_MARKER).unwrap()
-        })
-        .unwrap_or_else(|error| panic!("{error}"));
-        (run, cell.record().unwrap().clone())
-    }) else {
-        return;
-    };
-    check_driver_states(&record, run.started);
-    print_pace("retarget", &record, run.started, 1.0 / RATE_HZ, &log);
-    assert!(
-        !run.at_retarget.within(&CONVERGED),
-        "already at the first goal: {:?}",
-        run.at_retarget
-    );
-    println!(
-        "retarget on vcan0 at {RATE_HZ} Hz: sent {:.2} s after start ({:.2} cm, {:.3} rad from the first goal); \
-         settled on the new goal {:.2} s after it",
-        run.retargeted.duration_since(run.started).as_secs_f64(),
-        run.at_retarget.translation_cm,
-        run.at_retarget.rotation_rad,
-        run.settled.after.as_secs_f64()
-    );
-    let marker = log
-        .frames
-        .iter()
-        .position(|f| f.id == u32::from(RETARGET_MARKER))
-        .expect("the retarget marker is in the log");
-    check_approach(
-        "after the retarget",
-        &log.targets(&joints, log.cycle_after(marker)),
-        &run.settled,
-    );
 }
