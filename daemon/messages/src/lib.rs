@@ -31,7 +31,7 @@ pub use services::{
     OperatorService, Outlet, STATE_QOS, Services, Stream, StreamQos, TrackerService, events, names,
 };
 pub use shutdown::Shutdown;
-pub use sleeper::{MAX_LISTENERS, Sleeper, SleeperError};
+pub use sleeper::{MAX_LISTENERS, Sleeper, SleeperError, wait_for_notification};
 
 use std::time::{Duration, Instant};
 

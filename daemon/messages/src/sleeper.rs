@@ -64,6 +64,29 @@ fn raw_fd(attachment: &impl FileDescriptorBased) -> RawFd {
     unsafe { attachment.file_descriptor().native_handle() }
 }
 
+/// Sleeps until `listener` is notified or `timeout` passes; a signal (EINTR) ends the sleep
+/// early. No shutdown pipe: for a loop that checks for shutdown itself, between short waits.
+/// Does not drain the listener (the caller's next receive does). Allocation-free.
+pub fn wait_for_notification(
+    listener: &Listener<ipc::Service>,
+    timeout: Duration,
+) -> Result<(), MessageError> {
+    let spec = libc::timespec {
+        tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    let mut fd = readable(raw_fd(listener));
+    // SAFETY: one initialised pollfd, a live timespec, a null signal mask (the current one).
+    let ready = unsafe { libc::ppoll(&mut fd, 1, &spec, std::ptr::null()) };
+    if ready < 0 {
+        let error = std::io::Error::last_os_error();
+        if error.kind() != std::io::ErrorKind::Interrupted {
+            return Err(MessageError::Wait(Box::new(SleeperError::Poll(error))));
+        }
+    }
+    Ok(())
+}
+
 impl<'a> Sleeper<'a> {
     /// A sleeper that wakes on `shutdown` (and on the listeners attached next).
     pub fn new(shutdown: &'a Shutdown) -> Self {

@@ -14,4 +14,4 @@ pub use config::{ConfigError, DriverConfig, SourceConfig};
 pub use driver::{
     DriverError, DriverStats, PublishSettings, Shown, open_source, publish_frames, run,
 };
-pub use sim_source::{SimSource, SimSourceError, object_in_camera};
+pub use sim_source::{RenderCounts, SimSource, SimSourceError, object_in_camera};

@@ -1,10 +1,20 @@
 //! The `sim` frame source: the rendered eye-in-hand camera of the simulated cell.
 //!
-//! It subscribes to `SIM_TRUTH` (the object's pose in the camera, published by the cell) and,
-//! on its own absolute-deadline timer (`clock_nanosleep(TIMER_ABSTIME)` on CLOCK_MONOTONIC, so
-//! the rate does not drift with the render time), renders the newest truth straight into the
-//! frame buffer — the shared-memory sample when published — stamped with CLOCK_MONOTONIC at
-//! render time.
+//! It subscribes to `SIM_TRUTH` (the object's pose in the camera, published by the cell once
+//! per cell period, the state held until the next) and exposes on its own absolute-deadline
+//! timer (`clock_nanosleep(TIMER_ABSTIME)` on CLOCK_MONOTONIC, so the rate does not drift with
+//! the render time). A frame shows the scene at its tick: the newest truth, as the cell holds
+//! it. The frame is stamped with CLOCK_MONOTONIC at the tick (its exposure) and rendered
+//! straight into the frame buffer — the shared-memory sample when published.
+//!
+//! Rendering ahead: the truth a tick will show is known before the tick — the newest truth
+//! whose state still holds at the tick (no later cell period begins before it). Such a truth
+//! is rendered as soon as it arrives, and the frame goes out at the tick with nothing left to
+//! do; a truth that comes later than that (a late or irregular cell) is rendered at the tick
+//! instead. Either way the frame shows what the scene is at its tick. To leave the renderer
+//! that time, the tick is triggered in step with the cell's clock, half a cell period after a
+//! cell period begins (as a cell's camera trigger is taken from the robot controller's
+//! clock); the phase is set once, from the first two truths, by delaying one tick.
 //!
 //! Truth and stalls: a tick with a truth that arrived within the stall time-out renders it,
 //! even if no newer one came (a real camera keeps seeing the scene). No truth yet, or none
@@ -22,7 +32,9 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use vservo_camera::{CameraError, Frame, FrameFormat, FrameInfo, FrameSource, PixelFormat};
-use vservo_messages::{Inlet, MessageError, Services, SimTruth, drain, monotonic_now_ns};
+use vservo_messages::{
+    Inlet, MessageError, Services, SimTruth, drain, monotonic_now_ns, wait_for_notification,
+};
 use vservo_sim::render::Renderer;
 use vservo_sim::scene::Scene;
 
@@ -46,6 +58,15 @@ pub fn object_in_camera(truth: &SimTruth) -> Isometry3<f64> {
     )
 }
 
+/// How the frames so far were rendered.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct RenderCounts {
+    /// Before their tick: the truth was known in time.
+    pub ahead: u64,
+    /// At their tick (no truth known in time, or a newer one came after rendering ahead).
+    pub at_tick: u64,
+}
+
 /// The rendered camera as a [`FrameSource`].
 pub struct SimSource {
     renderer: Renderer,
@@ -53,6 +74,11 @@ pub struct SimSource {
     truth_service: String,
     /// The newest truth and when it was received (CLOCK_MONOTONIC, ns).
     newest: Option<(SimTruth, u64)>,
+    /// The cell's period (ns), from two truths' times and sequence numbers.
+    cell_period_ns: Option<u64>,
+    /// Whether the ticks are in step with the cell's clock yet.
+    phase_locked: bool,
+    renders: RenderCounts,
     stale_after_ns: u64,
     period_ns: u64,
     /// The next tick, CLOCK_MONOTONIC ns.
@@ -87,6 +113,9 @@ impl SimSource {
             truth,
             truth_service: stream.name().to_owned(),
             newest: None,
+            cell_period_ns: None,
+            phase_locked: false,
+            renders: RenderCounts::default(),
             stale_after_ns: stall_timeout.as_nanos() as u64,
             period_ns,
             next_tick_ns: monotonic_now_ns() + period_ns,
@@ -98,6 +127,11 @@ impl SimSource {
         })
     }
 
+    /// How the frames so far were rendered.
+    pub fn render_counts(&self) -> RenderCounts {
+        self.renders
+    }
+
     /// Takes every truth that arrived; keeps the newest.
     fn receive_truth(&mut self) -> Result<(), CameraError> {
         let failed = |source: Box<dyn std::error::Error + Send + Sync>| {
@@ -107,41 +141,66 @@ impl SimSource {
         while let Some(sample) = self.truth.subscriber.receive().map_err(|source| {
             failed(Box::new(MessageError::receive(&self.truth_service, source)))
         })? {
-            self.newest = Some((*sample, monotonic_now_ns()));
+            let truth = *sample;
+            if let Some((previous, _)) = self.newest
+                && truth.sequence > previous.sequence
+                && truth.time_ns > previous.time_ns
+            {
+                let periods = truth.sequence - previous.sequence;
+                self.cell_period_ns = Some((truth.time_ns - previous.time_ns) / periods);
+            }
+            self.newest = Some((truth, monotonic_now_ns()));
         }
+        self.lock_phase();
         Ok(())
     }
 
-    /// Sleeps until the next tick (absolute deadline); skips ticks already missed, advancing
-    /// the sequence past them.
-    fn sleep_until_tick(&mut self) {
+    /// Once the cell's period is known: delays the next tick to half a cell period after the
+    /// start of a cell period (never earlier than it was, so no tick is skipped; by less than
+    /// a camera period, so it is still the same tick).
+    fn lock_phase(&mut self) {
+        let (Some(cell_period), Some((truth, _)), false) =
+            (self.cell_period_ns, self.newest, self.phase_locked)
+        else {
+            return;
+        };
+        self.phase_locked = true;
+        let wanted = (truth.time_ns + cell_period / 2) % cell_period;
+        let delay = (wanted + cell_period - self.next_tick_ns % cell_period) % cell_period;
+        // Less than one of the camera's own periods: the sequence numbers keep counting ticks.
+        self.next_tick_ns += delay % self.period_ns;
+    }
+
+    /// The fresh truth the tick at `tick_ns` shows, if it is already known: the newest one, if
+    /// no later cell period begins before the tick.
+    fn truth_for_tick(&self, tick_ns: u64, now_ns: u64) -> Option<SimTruth> {
+        let (truth, received) = self.newest?;
+        let fresh = now_ns.saturating_sub(received) <= self.stale_after_ns;
+        let holds = truth.time_ns <= tick_ns && truth.time_ns + self.cell_period_ns? > tick_ns;
+        (fresh && holds).then_some(truth)
+    }
+
+    /// Sleeps until a truth arrives or `deadline_ns` (CLOCK_MONOTONIC) passes.
+    fn wait_for_truth(&self, deadline_ns: u64) -> Result<(), CameraError> {
+        let remaining = Duration::from_nanos(deadline_ns.saturating_sub(monotonic_now_ns()));
+        wait_for_notification(&self.truth.listener, remaining)
+            .map_err(|error| CameraError::Capture(std::io::Error::other(error)))
+    }
+
+    /// Skips the ticks already missed (the process was late by more than a period),
+    /// advancing the sequence past them; returns the next tick.
+    fn skip_missed_ticks(&mut self) -> u64 {
         let now = monotonic_now_ns();
         if now >= self.next_tick_ns + self.period_ns {
             let missed = (now - self.next_tick_ns) / self.period_ns;
             self.next_tick_ns += missed * self.period_ns;
             self.sequence = self.sequence.wrapping_add(missed as u32);
         }
-        let deadline = libc::timespec {
-            tv_sec: (self.next_tick_ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (self.next_tick_ns % 1_000_000_000) as libc::c_long,
-        };
-        // EINTR (a signal): sleep again until the same deadline; the publish loop checks for
-        // shutdown after every frame, at most one period later.
-        // SAFETY: a valid timespec; no remainder is needed with TIMER_ABSTIME.
-        while unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &deadline,
-                std::ptr::null_mut(),
-            )
-        } == libc::EINTR
-        {}
-        self.next_tick_ns += self.period_ns;
+        self.next_tick_ns
     }
 
-    /// Waits for the next tick with a fresh-enough truth and renders it into `frame`; after
-    /// `timeout` without one, a stall.
+    /// Waits for the next tick with a fresh-enough truth and renders it into `frame` — ahead
+    /// of the tick when the truth is known in time; after `timeout` without one, a stall.
     fn render_next(
         &mut self,
         timeout: Duration,
@@ -149,22 +208,46 @@ impl SimSource {
     ) -> Result<FrameInfo, CameraError> {
         let give_up = monotonic_now_ns().saturating_add(timeout.as_nanos() as u64);
         loop {
-            self.sleep_until_tick();
-            self.receive_truth()?;
-            let now = monotonic_now_ns();
+            let mut tick = self.skip_missed_ticks();
+            // The truth sequence already rendered into `frame` for this tick.
+            let mut rendered = None;
+            let now = loop {
+                self.receive_truth()?;
+                // The phase lock may have moved the tick (later, once).
+                tick = tick.max(self.next_tick_ns);
+                let now = monotonic_now_ns();
+                if rendered.is_none()
+                    && let Some(truth) = self.truth_for_tick(tick, now)
+                {
+                    self.render(&truth, frame)?;
+                    rendered = Some(truth.sequence);
+                }
+                if now >= tick {
+                    break now;
+                }
+                if rendered.is_some() {
+                    sleep_until(tick);
+                } else {
+                    self.wait_for_truth(tick)?;
+                }
+            };
+            self.next_tick_ns = tick + self.period_ns;
+            // The tick (`now`, its exposure): the newest truth is the scene it shows.
             if let Some((truth, received)) = self.newest
                 && now.saturating_sub(received) <= self.stale_after_ns
             {
-                let capture_ns = now;
-                self.renderer
-                    .render(&object_in_camera(&truth), &[], frame, self.width as usize)
-                    .map_err(|error| CameraError::Capture(std::io::Error::other(error)))?;
+                if rendered == Some(truth.sequence) {
+                    self.renders.ahead += 1;
+                } else {
+                    self.render(&truth, frame)?;
+                    self.renders.at_tick += 1;
+                }
                 let info = FrameInfo {
                     width: self.width,
                     height: self.height,
                     stride: self.width,
                     sequence: self.sequence,
-                    timestamp: Duration::from_nanos(capture_ns),
+                    timestamp: Duration::from_nanos(now),
                 };
                 self.sequence = self.sequence.wrapping_add(1);
                 return Ok(info);
@@ -174,6 +257,32 @@ impl SimSource {
             }
         }
     }
+
+    fn render(&mut self, truth: &SimTruth, frame: &mut [u8]) -> Result<(), CameraError> {
+        self.renderer
+            .render(&object_in_camera(truth), &[], frame, self.width as usize)
+            .map(|_| ())
+            .map_err(|error| CameraError::Capture(std::io::Error::other(error)))
+    }
+}
+
+/// Sleeps until `deadline_ns` (CLOCK_MONOTONIC, absolute); a signal (EINTR) sleeps again to
+/// the same deadline — the publish loop checks for shutdown after every frame.
+fn sleep_until(deadline_ns: u64) {
+    let deadline = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: a valid timespec; no remainder is needed with TIMER_ABSTIME.
+    while unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &deadline,
+            std::ptr::null_mut(),
+        )
+    } == libc::EINTR
+    {}
 }
 
 impl FrameSource for SimSource {

@@ -7,6 +7,7 @@ use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Arc;
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -99,16 +100,21 @@ fn dark_centroid(frame: &[u8], width: usize, around: Vector2<f64>, half: f64) ->
     Vector2::new(su / sum, sv / sum)
 }
 
-fn assert_holes_where_projected(scene: &Scene, pose: &Isometry3<f64>, frame: &[u8]) {
+/// How far (px) the worst rendered hole is from where the camera model projects it.
+fn largest_hole_error(scene: &Scene, pose: &Isometry3<f64>, frame: &[u8]) -> f64 {
     let width = scene.resolution()[0] as usize;
-    for (index, expected) in projected_holes(scene, pose).into_iter().enumerate() {
-        let measured = dark_centroid(frame, width, expected, 25.0);
-        let error = (measured - expected).norm();
-        assert!(
-            error < 0.5,
-            "hole {index}: rendered at {measured:?}, projected {expected:?} ({error:.3} px)"
-        );
-    }
+    projected_holes(scene, pose)
+        .into_iter()
+        .map(|expected| (dark_centroid(frame, width, expected, 25.0) - expected).norm())
+        .fold(0.0, f64::max)
+}
+
+fn assert_holes_where_projected(scene: &Scene, pose: &Isometry3<f64>, frame: &[u8]) {
+    let error = largest_hole_error(scene, pose, frame);
+    assert!(
+        error < 0.5,
+        "a hole is rendered {error:.3} px from where {pose:?} projects it"
+    );
 }
 
 #[test]
@@ -173,7 +179,8 @@ fn rendered_holes_are_where_the_camera_model_projects_the_truth() {
     // capture times are CLOCK_MONOTONIC at render, inside the call: on the tick, or later by
     // up to a period when the call came late (missed ticks are skipped), so the stamps follow
     // the tick count to within that lateness (2 periods: slack for preemption on a loaded
-    // machine).
+    // machine) and the one-time phase shift that puts the ticks in step with the truths' clock
+    // (less than a period).
     assert!(
         sequences.windows(2).all(|pair| pair[1] > pair[0]),
         "{sequences:?}"
@@ -182,11 +189,113 @@ fn rendered_holes_are_where_the_camera_model_projects_the_truth() {
         let ticks = f64::from(sequences[k] - sequences[0]) * 10e6;
         let elapsed = (stamps[k] - stamps[0]) as f64;
         assert!(
-            (elapsed - ticks).abs() < 20e6,
+            (elapsed - ticks).abs() < 30e6,
             "frame {k}: {elapsed} ns after the first, {ticks} ns of ticks"
         );
     }
     assert!(*stamps.last().unwrap() <= monotonic_now_ns());
+}
+
+/// The cell's pose in period `sequence`: steps of 0.3 cm (≈ 5 px) so that neighbouring periods
+/// look different.
+fn cell_pose(sequence: u64) -> Isometry3<f64> {
+    pose([0.3 * (sequence % 4) as f64, 0.0, 30.0, 0.0, 0.0, 0.0])
+}
+
+#[test]
+fn frames_are_in_step_with_the_cell_and_rendered_ahead_of_their_tick() {
+    let scene = scene();
+    let (node, _) = open_node("sim-source-test").unwrap();
+    let services = Services::new(&node, &namespace("ahead"));
+    let mut source = SimSource::open(&services, &scene, 100, Duration::from_millis(200)).unwrap();
+    let period_ns = 10_000_000;
+
+    // The cell: a truth per 10 ms period on absolute deadlines, stamped with the period's
+    // start as the cell does, a different pose each period.
+    let running = Arc::new(AtomicBool::new(true));
+    let start_ns = monotonic_now_ns();
+    // (sequence, when its send returned) of every truth the cell sent.
+    let sent = Arc::new(Mutex::new(Vec::new()));
+    let cell = {
+        let running = Arc::clone(&running);
+        let sent = Arc::clone(&sent);
+        let namespace = namespace("ahead");
+        std::thread::spawn(move || {
+            let (node, _) = open_node("sim-source-test-cell").unwrap();
+            let services = Services::new(&node, &namespace);
+            let outlet = services.sim_truth().unwrap().outlet().unwrap();
+            let mut sequence = 0;
+            while running.load(Ordering::SeqCst) {
+                let deadline = start_ns + sequence * period_ns;
+                let now = monotonic_now_ns();
+                if deadline > now {
+                    std::thread::sleep(Duration::from_nanos(deadline - now));
+                }
+                let mut truth = truth(sequence, &cell_pose(sequence));
+                truth.time_ns = deadline;
+                outlet.send_copy(truth).unwrap();
+                sent.lock().unwrap().push((sequence, monotonic_now_ns()));
+                sequence += 1;
+            }
+        })
+    };
+
+    let mut buffer = vec![MaybeUninit::<u8>::uninit(); 640 * 480];
+    let (mut in_step, mut shown_ahead) = (0, 0);
+    let frames = 60;
+    for k in 0..frames {
+        let before = source.render_counts();
+        let (info, _) = source
+            .next_frame_into(Duration::from_secs(1), &mut buffer)
+            .unwrap();
+        let ahead = source.render_counts().ahead > before.ahead;
+        let stamp = info.timestamp.as_nanos() as u64;
+        // Where in the cell's period the frame's exposure falls.
+        let phase = (stamp - start_ns) % period_ns;
+        // SAFETY: next_frame_into initialised all 640×480 bytes.
+        let frame: Vec<u8> = buffer.iter().map(|b| unsafe { b.assume_init() }).collect();
+        if k < 5 {
+            continue; // before the phase is locked (two truths are needed)
+        }
+        // Half a period after the cell's tick, but for a wake-up delayed on a loaded machine.
+        if (4_500_000..8_000_000).contains(&phase) {
+            in_step += 1;
+        }
+        // The frame shows the scene at its exposure: the newest truth sent by then — or the
+        // one before (sent, not yet taken) or after (taken while its send was returning).
+        if ahead {
+            shown_ahead += 1;
+        }
+        let newest_sent = sent
+            .lock()
+            .unwrap()
+            .iter()
+            .rev()
+            .find(|(_, sent_ns)| *sent_ns <= stamp)
+            .map_or(0, |(sequence, _)| *sequence);
+        let candidates = [newest_sent.saturating_sub(1), newest_sent, newest_sent + 1];
+        assert!(
+            candidates
+                .iter()
+                .any(|c| largest_hole_error(&scene, &cell_pose(*c), &frame) < 0.5),
+            "frame {k} (rendered ahead: {ahead}) shows none of the truths {candidates:?}"
+        );
+    }
+    running.store(false, Ordering::SeqCst);
+    cell.join().unwrap();
+    let counts = source.render_counts();
+    assert_eq!(counts.ahead + counts.at_tick, frames);
+    // The cell's truth comes half a period before the tick: the render is done by then, but
+    // for a preempted test thread or cell.
+    let checked = frames - 5;
+    assert!(
+        in_step >= checked * 4 / 5,
+        "only {in_step} of {checked} frames exposed half a cell period into it"
+    );
+    assert!(
+        shown_ahead >= checked / 2,
+        "only {shown_ahead} of {checked} frames rendered ahead ({counts:?})"
+    );
 }
 
 #[test]
