@@ -63,6 +63,61 @@ fn write_config(directory: &Path, bus: &str) -> PathBuf {
     path
 }
 
+/// One test's user-space bus, namespace, configuration files and simulated amplifiers (at mid
+/// range), ready for a `vservo-joints` on that bus.
+struct Rig {
+    bus: String,
+    namespace: String,
+    directory: PathBuf,
+    config_path: PathBuf,
+    joints_config: JointsConfig,
+    initial: Vec<f64>,
+    drives: SimulatedJoints,
+}
+
+impl Rig {
+    fn new(name: &str) -> Self {
+        let id = std::process::id();
+        let bus = format!("joints-{name}-{id}");
+        let directory = std::env::temp_dir().join(format!("vservo-joints-{name}-{id}"));
+        let config_path = write_config(&directory, &bus);
+        let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
+        let initial: Vec<f64> = joints_config
+            .joints
+            .iter()
+            .map(|joint| 0.5 * (joint.lower + joint.upper))
+            .collect();
+        let drives = SimulatedJoints::spawn(
+            &joints_config,
+            &initial,
+            JointLag::new(0.02).unwrap(),
+            Arc::new(MonotonicClock),
+            || ShmBusMember::open(&bus),
+        )
+        .unwrap();
+        Self {
+            namespace: format!("vservo-test-joints-{name}-{id}"),
+            bus,
+            directory,
+            config_path,
+            joints_config,
+            initial,
+            drives,
+        }
+    }
+
+    /// A `vservo-joints` process on the rig's bus and namespace.
+    fn start_driver(&self) -> Child {
+        Command::new(env!("CARGO_BIN_EXE_vservo-joints"))
+            .arg("--config")
+            .arg(&self.config_path)
+            .args(["--namespace", &self.namespace])
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start vservo-joints")
+    }
+}
+
 fn terminate(child: &Child) {
     // SAFETY: kill(2) on a child this test started.
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
@@ -101,44 +156,24 @@ impl Drop for KillOnDrop {
 
 #[test]
 fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm() {
-    let id = std::process::id();
-    let bus = format!("joints-process-{id}");
-    let namespace = format!("vservo-test-joints-{id}");
-    let directory = std::env::temp_dir().join(format!("vservo-joints-process-{id}"));
-    let config_path = write_config(&directory, &bus);
-    let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
-
+    let rig = Rig::new("process");
+    let Rig {
+        ref bus,
+        ref namespace,
+        ref directory,
+        ref joints_config,
+        ref initial,
+        ..
+    } = rig;
     let (node, _) = open_node("joints-test-controller").expect("node");
-    let services = Services::new(&node, &namespace);
+    let services = Services::new(&node, namespace);
     let states = services.joint_states().unwrap().inlet().unwrap();
     let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
     let shutdown = Shutdown::install().unwrap();
     let waitset = waitset().unwrap();
     let _states_guard = waitset.attach_notification(&states.listener).unwrap();
     let _signal_guard = waitset.attach_notification(&shutdown).unwrap();
-
-    let initial: Vec<f64> = joints_config
-        .joints
-        .iter()
-        .map(|joint| 0.5 * (joint.lower + joint.upper))
-        .collect();
-    let drives = SimulatedJoints::spawn(
-        &joints_config,
-        &initial,
-        JointLag::new(0.02).unwrap(),
-        Arc::new(MonotonicClock),
-        || ShmBusMember::open(&bus),
-    )
-    .unwrap();
-    let mut joints = KillOnDrop(Some(
-        Command::new(env!("CARGO_BIN_EXE_vservo-joints"))
-            .arg("--config")
-            .arg(&config_path)
-            .args(["--namespace", &namespace])
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("start vservo-joints"),
-    ));
+    let mut joints = KillOnDrop(Some(rig.start_driver()));
 
     let mut received: Vec<JointState> = Vec::new();
     let start = Instant::now();
@@ -279,7 +314,7 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
     let (status, stdout) = exit_of(child);
     assert!(status.success(), "vservo-joints: {status:?} {stdout}");
     assert!(stdout.contains("vservo-joints: cycles="), "{stdout}");
-    for (joint, amplifier) in drives.amplifiers.into_iter().enumerate() {
+    for (joint, amplifier) in rig.drives.amplifiers.into_iter().enumerate() {
         let status = amplifier.status();
         let actual = joints_config.joints[joint].to_rad(status.actual);
         assert!(
@@ -289,10 +324,10 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
         amplifier.shut_down().unwrap();
     }
     assert!(
-        !bus_path(&bus).exists(),
+        !bus_path(bus).exists(),
         "the last member removed the bus file"
     );
-    let _ = std::fs::remove_dir_all(&directory);
+    let _ = std::fs::remove_dir_all(directory);
 }
 
 /// A bad process file: one line naming the file and key on stderr, exit code 1.
@@ -328,40 +363,20 @@ fn a_bad_config_is_one_line_and_exit_1() {
 #[test]
 fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     const STEADY: u64 = 150;
-    let id = std::process::id();
-    let bus = format!("joints-steady-{id}");
-    let namespace = format!("vservo-test-joints-steady-{id}");
-    let directory = std::env::temp_dir().join(format!("vservo-joints-steady-{id}"));
-    let config_path = write_config(&directory, &bus);
-    let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
+    let rig = Rig::new("steady");
+    let Rig {
+        ref namespace,
+        ref directory,
+        ref joints_config,
+        ..
+    } = rig;
     let period = joints_config.cycle_ns();
 
     let (node, _) = open_node("joints-steady-controller").expect("node");
-    let services = Services::new(&node, &namespace);
+    let services = Services::new(&node, namespace);
     let states = services.joint_states().unwrap().inlet().unwrap();
     let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
-    let initial: Vec<f64> = joints_config
-        .joints
-        .iter()
-        .map(|joint| 0.5 * (joint.lower + joint.upper))
-        .collect();
-    let drives = SimulatedJoints::spawn(
-        &joints_config,
-        &initial,
-        JointLag::new(0.02).unwrap(),
-        Arc::new(MonotonicClock),
-        || ShmBusMember::open(&bus),
-    )
-    .unwrap();
-    let mut joints = KillOnDrop(Some(
-        Command::new(env!("CARGO_BIN_EXE_vservo-joints"))
-            .arg("--config")
-            .arg(&config_path)
-            .args(["--namespace", &namespace])
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("start vservo-joints"),
-    ));
+    let mut joints = KillOnDrop(Some(rig.start_driver()));
     let mut received: Vec<JointState> = Vec::new();
     let collect = |received: &mut Vec<JointState>| {
         while let Some(sample) = states.subscriber.receive().unwrap() {
@@ -442,10 +457,10 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     let (status, stdout) = exit_of(child);
     assert!(status.success(), "vservo-joints: {status:?} {stdout}");
     println!("{}", stdout.trim());
-    for amplifier in drives.amplifiers {
+    for amplifier in rig.drives.amplifiers {
         amplifier.shut_down().unwrap();
     }
-    let _ = std::fs::remove_dir_all(&directory);
+    let _ = std::fs::remove_dir_all(directory);
 }
 
 /// Restart safety (docs/operations.md, "Faults and recovery"): a controller keeps streaming
@@ -456,43 +471,23 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
 #[test]
 fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     const HELD_STATES: usize = 100;
-    let id = std::process::id();
-    let bus = format!("joints-restart-{id}");
-    let namespace = format!("vservo-test-joints-restart-{id}");
-    let directory = std::env::temp_dir().join(format!("vservo-joints-restart-{id}"));
-    let config_path = write_config(&directory, &bus);
-    let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
+    let rig = Rig::new("restart");
+    let Rig {
+        ref namespace,
+        ref directory,
+        ref initial,
+        ..
+    } = rig;
 
     let (node, _) = open_node("joints-restart-controller").expect("node");
-    let services = Services::new(&node, &namespace);
+    let services = Services::new(&node, namespace);
     let states = services.joint_states().unwrap().inlet().unwrap();
     let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
     let shutdown = Shutdown::install().unwrap();
     let waitset = waitset().unwrap();
     let _states_guard = waitset.attach_notification(&states.listener).unwrap();
     let _signal_guard = waitset.attach_notification(&shutdown).unwrap();
-    let initial: Vec<f64> = joints_config
-        .joints
-        .iter()
-        .map(|joint| 0.5 * (joint.lower + joint.upper))
-        .collect();
-    let drives = SimulatedJoints::spawn(
-        &joints_config,
-        &initial,
-        JointLag::new(0.02).unwrap(),
-        Arc::new(MonotonicClock),
-        || ShmBusMember::open(&bus),
-    )
-    .unwrap();
-    let start_driver = || {
-        Command::new(env!("CARGO_BIN_EXE_vservo-joints"))
-            .arg("--config")
-            .arg(&config_path)
-            .args(["--namespace", &namespace])
-            .stdout(Stdio::piped())
-            .spawn()
-            .expect("start vservo-joints")
-    };
+    let start_driver = || rig.start_driver();
 
     // The controller's stream: one set point every 10 ms, whatever the driver does.
     let publish = |session: u32, session_start_ns: u64, sequence: u64| {
@@ -630,8 +625,8 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     terminate(&child);
     let (status, stdout) = exit_of(child);
     assert!(status.success(), "vservo-joints: {status:?} {stdout}");
-    for amplifier in drives.amplifiers {
+    for amplifier in rig.drives.amplifiers {
         amplifier.shut_down().unwrap();
     }
-    let _ = std::fs::remove_dir_all(&directory);
+    let _ = std::fs::remove_dir_all(directory);
 }
