@@ -82,6 +82,20 @@ impl Losses {
     }
 }
 
+/// A frame whose set point never reached the bus, with what tells why: a set point
+/// published within one bus cycle of the previous frame's was superseded by the driver's
+/// burst merging (docs/joints.md, "Frame-synchronous cycle").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Unapplied {
+    pub sequence: u64,
+    /// Capture → the end of each stage it passed (camera, tracker, controller), ns.
+    pub stage_ends_ns: [Option<u64>; 3],
+    /// From the previous frame's set-point publish to this one's, ns.
+    pub after_previous_setpoint_ns: Option<u64>,
+    /// From this set point's publish to the next frame's, ns.
+    pub before_next_setpoint_ns: Option<u64>,
+}
+
 /// The figures of one run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Summary {
@@ -97,6 +111,8 @@ pub struct Summary {
     /// Bus cycles in which the joint driver had stopped the stream or a drive reported a
     /// fault (set points are ignored then: a cause of the losses above, not more of them).
     pub stopped_or_faulted_cycles: u64,
+    /// Every frame counted in `losses.setpoints_not_applied`.
+    pub unapplied: Vec<Unapplied>,
 }
 
 impl Summary {
@@ -211,7 +227,8 @@ impl Recorder {
         let mut own: [Vec<u64>; 4] = Default::default();
         let mut own_sums = [0u128; 4];
         let mut completed_frames = 0;
-        for (_, frame) in &frames {
+        let mut unapplied = Vec::new();
+        for (index, (sequence, frame)) in frames.iter().enumerate() {
             let ends = frame.stage_ends();
             if frame.features_publish_ns.is_none() {
                 losses.frames_without_features += 1;
@@ -219,6 +236,19 @@ impl Recorder {
                 losses.features_without_setpoint += 1;
             } else if frame.can_write_ns.is_none() {
                 losses.setpoints_not_applied += 1;
+                let setpoint_ns = frame.setpoint_publish_ns;
+                let neighbour = |at: Option<usize>| {
+                    at.and_then(|i| frames.get(i))
+                        .and_then(|(_, f)| f.setpoint_publish_ns)
+                };
+                let since = |a: Option<u64>, b: Option<u64>| Some(b?.saturating_sub(a?));
+                unapplied.push(Unapplied {
+                    sequence: *sequence,
+                    stage_ends_ns: [0, 1, 2]
+                        .map(|stage| ends[stage].map(|end| end.saturating_sub(frame.capture_ns))),
+                    after_previous_setpoint_ns: since(neighbour(index.checked_sub(1)), setpoint_ns),
+                    before_next_setpoint_ns: since(setpoint_ns, neighbour(Some(index + 1))),
+                });
             }
             let mut previous = Some(frame.capture_ns);
             for (stage, end) in ends.iter().enumerate() {
@@ -283,6 +313,7 @@ impl Recorder {
             losses,
             bench_missed_setpoints,
             stopped_or_faulted_cycles: stopped_or_faulted_cycles as u64,
+            unapplied,
         }
     }
 }
@@ -399,6 +430,16 @@ mod tests {
         assert_eq!(summary.losses.frames_skipped, 1);
         assert_eq!(summary.losses.frames_without_features, 1);
         assert_eq!(summary.losses.setpoints_not_applied, 1);
+        // What tells why: its stage times and its set point's spacing from its neighbours'.
+        assert_eq!(
+            summary.unapplied,
+            [Unapplied {
+                sequence: 7,
+                stage_ends_ns: [Some(MS), Some(3 * MS), Some(4 * MS)],
+                after_previous_setpoint_ns: Some(PERIOD),
+                before_next_setpoint_ns: Some(PERIOD),
+            }]
+        );
         // Joint states of frames 2 → 4 and 4 → 6 are two periods apart.
         assert_eq!(summary.losses.joint_state_gaps, 2);
         assert_eq!(summary.losses.total(), 5);

@@ -123,6 +123,25 @@ pub fn markdown(run: &RunReport) -> String {
         "| bus cycles with the set-point stream stopped or a drive fault (a cause, not counted again) | {} |\n",
         s.stopped_or_faulted_cycles
     );
+    if !s.unapplied.is_empty() {
+        let _ = writeln!(
+            out,
+            "| set point never applied: frame | capture → camera / tracker / controller (ms) | after the previous set point (ms) | before the next (ms) |"
+        );
+        let _ = writeln!(out, "|---:|---|---:|---:|");
+        let opt = |ns: Option<u64>| ns.map_or("–".to_owned(), ms);
+        for u in &s.unapplied {
+            let ends = u.stage_ends_ns.map(opt).join(" / ");
+            let _ = writeln!(
+                out,
+                "| {} | {ends} | {} | {} |",
+                u.sequence,
+                opt(u.after_previous_setpoint_ns),
+                opt(u.before_next_setpoint_ns)
+            );
+        }
+        let _ = writeln!(out);
+    }
     let _ = writeln!(
         out,
         "| process | CPU (% of one core) | SCHED_FIFO threads |"

@@ -22,6 +22,10 @@ use vservo_math::robot::JointLag;
 
 pub use dictionary::Dictionary;
 
+/// Frames one [`Amplifier::poll`] handles at most, so the time-driven duties still run under
+/// a flood.
+const MAX_FRAMES_PER_POLL: usize = 64;
+
 /// EMCY codes this drive sends (CiA 301 / 402).
 pub const EMCY_HEARTBEAT: u16 = 0x8130;
 pub const EMCY_FOLLOWING_ERROR: u16 = 0x8611;
@@ -157,10 +161,18 @@ impl<T: CanTransport> Amplifier<T> {
         Ok(())
     }
 
-    /// Handles at most one frame (waiting up to `timeout`), then the time-driven duties.
+    /// Handles the frames waiting (up to `timeout` for the first), then the time-driven
+    /// duties. Everything already queued is handled before the heartbeat consumer judges the
+    /// master: after a stall of this thread the master's heartbeats are in the queue, and
+    /// the master did not fall silent.
     pub fn poll(&mut self, timeout: Duration) -> Result<(), CanError> {
-        if let Some(frame) = self.bus.receive(timeout)? {
+        let mut wait = timeout;
+        for _ in 0..MAX_FRAMES_PER_POLL {
+            let Some(frame) = self.bus.receive(wait)? else {
+                break;
+            };
             self.handle(&frame)?;
+            wait = Duration::ZERO;
         }
         self.tick()?;
         self.publish();

@@ -120,3 +120,50 @@ fn arbitrary_frames_never_panic_nor_move_the_target() {
         while noise.receive(Duration::ZERO).unwrap().is_some() {}
     }
 }
+
+/// After a stall of the drive's thread, the master's heartbeat may wait in the queue behind
+/// other frames: the consumer sees it before judging the master silent.
+#[test]
+fn a_heartbeat_queued_behind_other_frames_is_heard_before_the_consumer_judges() {
+    const MASTER: u8 = 0x7f;
+    let bus = UserBus::new();
+    let mut master = bus.join();
+    let clock = Arc::new(ManualClock::new(0));
+    let config = AmplifierConfig {
+        node_id: NODE,
+        initial_position: 0,
+        servo: JointLag::new(0.02).unwrap(),
+        following_window: 1000,
+    };
+    let mut amp = Amplifier::new(config, bus.join(), clock.clone()).unwrap();
+    let consumer = (u32::from(MASTER) << 16) | 100; // 100 ms
+    assert!(
+        answer(
+            &mut master,
+            &mut amp,
+            Request::Write(Address::new(0x1016, 1), Value::u32(consumer)),
+        )
+        .is_ok()
+    );
+    master
+        .send(&nmt::heartbeat_frame(MASTER, NmtState::Operational))
+        .unwrap();
+    amp.poll(Duration::ZERO).unwrap();
+    // 150 ms without a poll; meanwhile another node's SDO request, then the master's heartbeat.
+    clock.advance_ns(150_000_000);
+    master
+        .send(&Request::Read(Address::new(0x6064, 0)).frame(NODE + 1))
+        .unwrap();
+    master
+        .send(&nmt::heartbeat_frame(MASTER, NmtState::Operational))
+        .unwrap();
+    amp.poll(Duration::ZERO).unwrap();
+    assert!(
+        !amp.status().master_lost,
+        "the queued heartbeat was not heard"
+    );
+    // The master really falls silent: heard as lost.
+    clock.advance_ns(150_000_000);
+    amp.poll(Duration::ZERO).unwrap();
+    assert!(amp.status().master_lost);
+}
