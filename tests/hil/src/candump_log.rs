@@ -120,7 +120,8 @@ impl CandumpLog {
     }
 
     /// Marks the end, stops candump and returns the frames between the first start marker
-    /// and the first end marker, markers left out, in bus order: vcan hands each frame to
+    /// and the first end marker (the start markers left out, markers of the test's own
+    /// kept), in bus order: vcan hands each frame to
     /// the per-CPU receive backlog of the sending CPU, so candump may print frames of
     /// different senders out of order; the kernel stamps them when they are queued, i.e. in
     /// bus order. One sender's frames keep their order (stable sort).
@@ -132,8 +133,12 @@ impl CandumpLog {
             tool: "candump",
             source,
         })?;
+        // With `-d` candump reports the frames its socket queue lost.
+        let dropped: u64 = text.lines().filter_map(dropped_frames).sum();
+        if dropped > 0 {
+            return Err(ToolError::CandumpDropped { frames: dropped });
+        }
         let frames: Vec<LoggedFrame> = text.lines().filter_map(parse_line).collect();
-        let is_marker = |f: &LoggedFrame, id: u16| f.id == u32::from(id) && f.data == [0x5a];
         let first = frames
             .iter()
             .position(|f| is_marker(f, START_MARKER))
@@ -159,6 +164,25 @@ impl Drop for CandumpLog {
     }
 }
 
+/// The frames a `DROPCOUNT: dropped N CAN frame(s) on ...` line of `candump -d` reports.
+pub fn dropped_frames(line: &str) -> Option<u64> {
+    line.strip_prefix("DROPCOUNT: dropped ")?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The index of the first marker frame `id` (one data byte 0x5A) in `frames`.
+pub fn marker(frames: &[LoggedFrame], id: u16) -> Option<usize> {
+    frames.iter().position(|f| is_marker(f, id))
+}
+
+/// Whether `frame` is a marker frame `id` as [`CandumpLog::mark`] sends it.
+pub fn is_marker(frame: &LoggedFrame, id: u16) -> bool {
+    frame.id == u32::from(id) && frame.data == [0x5a]
+}
+
 /// Indices of the SYNC frames (0x080, no data).
 pub fn syncs(frames: &[LoggedFrame]) -> Vec<usize> {
     (0..frames.len())
@@ -179,5 +203,14 @@ mod tests {
         assert!(parse_line("(1.0) vcan0 12345678#00").is_none());
         assert!(parse_line("(1.0) vcan0 123#R").is_none());
         assert!(parse_line("garbage").is_none());
+    }
+
+    #[test]
+    fn a_drop_count_line_of_candump_is_read() {
+        let line = "DROPCOUNT: dropped 3 CAN frames on 'vcan0' socket (total drops 5)";
+        assert_eq!(dropped_frames(line), Some(3));
+        let one = "DROPCOUNT: dropped 1 CAN frame on 'vcan0' socket (total drops 1)";
+        assert_eq!(dropped_frames(one), Some(1));
+        assert_eq!(dropped_frames("(1.0) vcan0 080#"), None);
     }
 }

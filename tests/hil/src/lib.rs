@@ -108,6 +108,8 @@ pub enum ToolError {
     },
     #[error("candump never logged the marker {id:03X}#5A")]
     MarkerNotLogged { id: u16 },
+    #[error("candump's socket dropped {frames} frames: the log is incomplete")]
+    CandumpDropped { frames: u64 },
     #[error("the marker socket failed")]
     Bus(#[source] vservo_can::CanError),
     #[error("{tool} failed with {status}")]
