@@ -10,7 +10,8 @@
 //! and then, so the cell runs at [`RATE_HZ`] (every period scaled alike) with time-outs that
 //! ride through a stall of [`STALL_TOLERANCE`] (`CellSetup`, docs/testing.md). Assertions go
 //! by cycles, frames and events; wall time only bounds a hang. Figures are printed: frames
-//! published against the camera's ticks, skipped cell deadlines, the driver's missed cycles.
+//! published against the camera's ticks, skipped cell deadlines, the driver's missed cycles,
+//! how late the drives answered the SYNCs.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -23,6 +24,7 @@ use vservo_hil_tests::candump_log::{self, CandumpLog, LoggedFrame};
 use vservo_hil_tests::{BUS_A, exclusive_devices, require_can};
 use vservo_joints::cob::Cob;
 use vservo_joints::config::JointsConfig;
+use vservo_joints::nmt::{self, NmtCommand};
 use vservo_joints::pdo::{Rpdo1, Tpdo1};
 use vservo_messages::JointStreamState;
 
@@ -33,6 +35,11 @@ const RATE_HZ: f64 = 25.0;
 const STALL_TOLERANCE: Duration = Duration::from_secs(1);
 /// Bounds a hang only: the laws settle in about 1.5 s of cell time.
 const CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
+/// Marker frames of the log besides candump_log's start and end (ids no node uses, like
+/// those): the cell is up and the scenario begins; the scenario ended (the cell still runs).
+const SERVO_MARKER: u16 = 0x7ec;
+const SERVO_END_MARKER: u16 = 0x7eb;
+const MARKERS: [u16; 2] = [SERVO_MARKER, SERVO_END_MARKER];
 /// The last RPDO target of each drive is the joint the arm settled at, within this (rad):
 /// at rest the drives' lag leaves nothing between target and actual but rounding.
 const SETTLED_TARGET_RAD: f64 = 1e-4;
@@ -58,17 +65,123 @@ fn release_binaries() -> PathBuf {
 /// What the bus log of one run shows.
 #[derive(Debug)]
 struct BusLog {
+    /// The servo part: from the servo marker to the servo end marker.
     frames: Vec<LoggedFrame>,
     syncs: Vec<usize>,
     /// Per SYNC after the first: the RPDO1 of each node sent since the previous SYNC.
     cycles: Vec<BTreeMap<u8, Rpdo1>>,
+    /// Per node: how each TPDO1 answered its SYNC, over the whole log.
+    answers: BTreeMap<u8, Answers>,
 }
 
-/// Checks the log of a run as the CANopen cycle of docs/joints.md: only SYNC, the drives'
-/// RPDO1/TPDO1 and heartbeats (no EMCY, no SDO, no NMT); between two SYNCs exactly one RPDO1
-/// per drive; each drive's i-th TPDO1 after the i-th SYNC and an answer to (nearly) every
-/// SYNC. Returns the log split into cycles.
-fn check_cycles(frames: Vec<LoggedFrame>, nodes: &[u8], master_node: u8) -> BusLog {
+/// How one drive answered the SYNCs after its NMT start.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Answers {
+    syncs: usize,
+    tpdos: usize,
+    /// The most SYNCs sent but not yet answered when an answer came (1: always answered
+    /// before the next SYNC).
+    most_owed: usize,
+    /// SYNCs of before the servo marker still unanswered at it: the TPDOs a count that
+    /// began at the marker would find without a SYNC.
+    owed_at_servo_marker: usize,
+}
+
+/// A part of the log as candump lines (with the index), for a failure message.
+fn excerpt(frames: &[LoggedFrame], around: std::ops::Range<usize>) -> String {
+    let range = around.start.saturating_sub(12)..(around.end + 12).min(frames.len());
+    frames[range.clone()]
+        .iter()
+        .zip(range)
+        .map(|(f, i)| {
+            let data: String = f.data.iter().map(|b| format!("{b:02X}")).collect();
+            format!("\n  [{i}] ({:.6}) {:03X}#{data}", f.time_s, f.id)
+        })
+        .collect()
+}
+
+/// The i-th TPDO1 of a drive answers the i-th SYNC after its NMT start: a simulated drive
+/// answers every SYNC once, in the order received, from the NMT start on, and the master
+/// sends the NMT start and then the SYNCs. So the log, begun before the bring-up, pairs
+/// every answer with its SYNC exactly, however late the drive's thread runs (a log begun
+/// mid-run cannot: an answer to a SYNC from before its start looks like an extra TPDO). The
+/// cell is stopped before the log ends, the driver (the SYNC producer) before the drives,
+/// so every SYNC is answered.
+fn check_answers(all: &[LoggedFrame], node: u8, servo_marker: usize) -> Answers {
+    let decoded = |i: usize| all[i].frame();
+    let start = (0..all.len())
+        .rfind(|&i| {
+            decoded(i)
+                .and_then(|f| nmt::decode_command(&f))
+                .is_some_and(|(command, target)| {
+                    command == NmtCommand::Start && (target == node || target == 0)
+                })
+        })
+        .unwrap_or_else(|| panic!("node {node}: no NMT start in the log"));
+    assert!(
+        start < servo_marker,
+        "node {node}: NMT start while servoing"
+    );
+    let syncs: Vec<usize> = candump_log::syncs(all)
+        .into_iter()
+        .filter(|&i| i > start)
+        .collect();
+    let tpdos: Vec<usize> = (start..all.len())
+        .filter(|&i| {
+            decoded(i)
+                .and_then(|f| Tpdo1::decode(&f))
+                .is_some_and(|(n, _)| n == node)
+        })
+        .collect();
+    let mut most_owed = 0;
+    for (i, &tpdo) in tpdos.iter().enumerate() {
+        let Some(&sync) = syncs.get(i) else {
+            panic!(
+                "node {node}: {} TPDO1 for {} SYNCs since its NMT start; TPDO {i} has no SYNC:{}",
+                tpdos.len(),
+                syncs.len(),
+                excerpt(all, tpdo..tpdo + 1)
+            );
+        };
+        assert!(
+            tpdo > sync,
+            "node {node}: TPDO {i} [{tpdo}] before its SYNC [{sync}]:{}",
+            excerpt(all, tpdo..sync + 1)
+        );
+        most_owed = most_owed.max(syncs.partition_point(|&s| s < tpdo) - i);
+    }
+    assert_eq!(
+        tpdos.len(),
+        syncs.len(),
+        "node {node}: {} TPDO1 for {} SYNCs since its NMT start; the first unanswered:{}",
+        tpdos.len(),
+        syncs.len(),
+        excerpt(all, syncs.get(tpdos.len()).map_or(0..0, |&s| s..s + 1))
+    );
+    let sent = syncs.partition_point(|&s| s < servo_marker);
+    let answered = tpdos.partition_point(|&t| t < servo_marker);
+    Answers {
+        syncs: syncs.len(),
+        tpdos: tpdos.len(),
+        most_owed,
+        owed_at_servo_marker: sent - answered,
+    }
+}
+
+/// Checks a run's log: the whole of it (from before the bring-up to after the cell
+/// stopped) by [`check_answers`], the servo part (between the servo markers) as the
+/// CANopen cycle of docs/joints.md: only SYNC, the drives' RPDO1/TPDO1 and heartbeats (no
+/// EMCY, no SDO, no NMT); between two SYNCs exactly one RPDO1 per drive. Returns the servo
+/// part split into cycles.
+fn check_log(all: Vec<LoggedFrame>, nodes: &[u8], master_node: u8) -> BusLog {
+    let servo_marker = candump_log::marker(&all, SERVO_MARKER).expect("the servo marker");
+    let servo_end = candump_log::marker(&all, SERVO_END_MARKER).expect("the servo end marker");
+    assert!(servo_marker < servo_end);
+    let answers: BTreeMap<u8, Answers> = nodes
+        .iter()
+        .map(|&node| (node, check_answers(&all, node, servo_marker)))
+        .collect();
+    let frames = all[servo_marker..servo_end].to_vec();
     for frame in &frames {
         let cob = frame.frame().map_or(Cob::Other, |f| Cob::of(&f));
         match cob {
@@ -80,6 +193,7 @@ fn check_cycles(frames: Vec<LoggedFrame>, nodes: &[u8], master_node: u8) -> BusL
                 assert_eq!(frame.data, [0x05], "not operational: {frame:?}")
             }
             Cob::Emergency(n) => panic!("EMCY of node {n} while servoing: {frame:?}"),
+            _ if MARKERS.iter().any(|&m| candump_log::is_marker(frame, m)) => {}
             other => panic!("unexpected frame while servoing ({other:?}): {frame:?}"),
         }
     }
@@ -105,35 +219,11 @@ fn check_cycles(frames: Vec<LoggedFrame>, nodes: &[u8], master_node: u8) -> BusL
         );
         cycles.push(rpdos);
     }
-    for &node in nodes {
-        // The TPDOs answering SYNCs of the log (an answer to a SYNC before the log's start
-        // comes before its first SYNC).
-        let tpdos: Vec<usize> = (syncs[0]..frames.len())
-            .filter(|&i| {
-                frames[i]
-                    .frame()
-                    .and_then(|f| Tpdo1::decode(&f))
-                    .is_some_and(|(n, _)| n == node)
-            })
-            .collect();
-        assert!(
-            tpdos.len() + 1 >= syncs.len() && tpdos.len() <= syncs.len(),
-            "node {node}: {} TPDO1 for {} SYNCs",
-            tpdos.len(),
-            syncs.len()
-        );
-        for (i, &tpdo) in tpdos.iter().enumerate() {
-            assert!(
-                tpdo > syncs[i],
-                "node {node}: TPDO {i} before its SYNC at {:?}",
-                frames[syncs[i]]
-            );
-        }
-    }
     BusLog {
         frames,
         syncs,
         cycles,
+        answers,
     }
 }
 
@@ -246,8 +336,9 @@ fn guest_setup<'a>(name: &'a str, binaries: &'a Path) -> CellSetup<'a> {
     }
 }
 
-/// Brings the cell up on vcan0 with candump alongside (from the moment the drives are
-/// operational), runs `scenario`, and returns its result with the checked log.
+/// Brings the cell up on vcan0 with candump alongside (from before the bring-up to after
+/// the cell stopped), runs `scenario` between the servo markers, and returns its result
+/// with the checked log.
 fn on_vcan<T>(
     name: &str,
     scenario: impl FnOnce(&Cell, &mut CandumpLog) -> T,
@@ -257,23 +348,44 @@ fn on_vcan<T>(
     }
     let _devices = exclusive_devices();
     let binaries = release_binaries();
+    let log_path = std::env::temp_dir().join(format!("closed-loop-{name}.candump"));
+    // A receive buffer that holds seconds of this bus (candump is descheduled at times), and
+    // its drops reported (`-d`: the log checks need every frame).
+    let mut candump = CandumpLog::start(BUS_A, &["-r", "4194304", "-d"], &log_path).unwrap();
     let cell = Cell::up(&guest_setup(name, &binaries)).unwrap();
     let joints = JointsConfig::load(&cell.files().joints_toml).unwrap();
-    let log_path = std::env::temp_dir().join(format!("closed-loop-{name}.candump"));
-    // A receive buffer that holds seconds of this bus: candump is descheduled at times.
-    let mut candump = CandumpLog::start(BUS_A, &["-r", "4194304"], &log_path).unwrap();
+    candump.mark(SERVO_MARKER).unwrap();
     let result = scenario(&cell, &mut candump);
+    candump.mark(SERVO_END_MARKER).unwrap();
+    assert!(!cell.has_ended(), "a process of the cell ended");
+    cell.stop().unwrap();
     let frames = candump.finish().unwrap();
     println!("{name}: {} frames in {}", frames.len(), log_path.display());
     let nodes: Vec<u8> = joints.joints.iter().map(|j| j.node_id).collect();
-    let log = check_cycles(frames, &nodes, joints.heartbeat.master_node_id);
-    assert!(!cell.has_ended(), "a process of the cell ended");
-    cell.stop().unwrap();
+    let log = check_log(frames, &nodes, joints.heartbeat.master_node_id);
+    print_answers(name, &log);
     let _ = std::fs::remove_file(&log_path);
     Some((result, log, joints))
 }
 
+fn print_answers(what: &str, log: &BusLog) {
+    let figures: Vec<String> = log
+        .answers
+        .iter()
+        .map(|(node, a)| {
+            format!(
+                "node {node} {}/{} answered, at most {} owed, {} owed at the servo marker",
+                a.tpdos, a.syncs, a.most_owed, a.owed_at_servo_marker
+            )
+        })
+        .collect();
+    println!("{what} answers since NMT start: {}", figures.join("; "));
+}
+
+/// The law `law` (`start --law`) converges on the start-up goal: by ground truth, with the
+/// driver's states and the bus log checked.
 fn converges_on_vcan(law: &str) {
+    let started = Instant::now();
     let Some(((run, record), log, joints)) = on_vcan(&format!("vcan-{law}"), |cell, _| {
         let run = scenarios::servo_under(cell, law, CONVERGE_TIMEOUT)
             .unwrap_or_else(|error| panic!("{error}"));
@@ -285,14 +397,16 @@ fn converges_on_vcan(law: &str) {
     print_pace(law, &record, run.started, 1.0 / RATE_HZ, &log);
     let error = run.settled.final_error;
     println!(
-        "{law} on vcan0 at {RATE_HZ} Hz: settled within {:.1} mm / {:.1} mrad after {:.2} s ({} truths); \
-         final true error {:.3} mm, {:.3} mrad",
+        "{law} on vcan0 at {} Hz: settled within {:.1} mm / {:.1} mrad after {:.2} s ({} truths); \
+         final true error {:.3} mm, {:.3} mrad; the test took {:.0} s",
+        RATE_HZ,
         CONVERGED.translation_cm * 10.0,
         CONVERGED.rotation_rad * 1e3,
         run.settled.after.as_secs_f64(),
         run.settled.truths,
         error.translation_cm * 10.0,
-        error.rotation_rad * 1e3
+        error.rotation_rad * 1e3,
+        started.elapsed().as_secs_f64()
     );
     check_approach(law, &log.targets(&joints, 0), &run.settled);
 }
@@ -300,4 +414,116 @@ fn converges_on_vcan(law: &str) {
 #[test]
 fn pbvs_converges_on_vcan_with_candump() {
     converges_on_vcan("pbvs");
+}
+
+/// The log checks on made-up logs (no bus needed).
+mod log_checks {
+    use super::*;
+
+    /// A log of `cycles` bus cycles of nodes 1 and 2 after their NMT start, the servo
+    /// markers after `servo_at` cycles and before the last `tail` cycles: `answered(node,
+    /// k)` says after which cycle's SYNC (≥ k) the drive answers SYNC k. The SYNCs of the
+    /// last cycles are answered once the master has stopped.
+    fn log(
+        cycles: usize,
+        servo_at: usize,
+        tail: usize,
+        answered: impl Fn(u8, usize) -> usize,
+    ) -> Vec<LoggedFrame> {
+        let mut frames = Vec::new();
+        let mut push = |id: u32, data: &[u8]| {
+            let time_s = frames.len() as f64 * 1e-3;
+            frames.push(LoggedFrame {
+                time_s,
+                id,
+                data: data.to_vec(),
+            });
+        };
+        let pdo = [0x0f, 0, 0x10, 0, 0, 0];
+        push(0x000, &[0x01, 0]);
+        let mut owed: Vec<(u8, usize)> = Vec::new();
+        for k in 0..cycles {
+            if k == servo_at {
+                push(u32::from(SERVO_MARKER), &[0x5a]);
+            }
+            if k == cycles - tail {
+                push(u32::from(SERVO_END_MARKER), &[0x5a]);
+            }
+            for node in [1u8, 2] {
+                push(0x200 + u32::from(node), &pdo);
+            }
+            push(0x080, &[]);
+            owed.extend([(1, k), (2, k)]);
+            owed.retain(|&(node, sync)| {
+                let now = answered(node, sync).max(sync) <= k;
+                if now {
+                    push(0x180 + u32::from(node), &pdo);
+                }
+                !now
+            });
+        }
+        for (node, _) in owed {
+            push(0x180 + u32::from(node), &pdo);
+        }
+        frames
+    }
+
+    /// The count a log begun at the servo marker gave: node 2's TPDOs after the first SYNC
+    /// of the servo part, and the SYNCs there.
+    fn counted_from_the_servo_marker(frames: &[LoggedFrame], node: u32) -> (usize, usize) {
+        let servo = candump_log::marker(frames, SERVO_MARKER).unwrap();
+        let syncs = candump_log::syncs(&frames[servo..]);
+        let tpdos = frames[servo + syncs[0]..]
+            .iter()
+            .filter(|f| f.id == 0x180 + node)
+            .count();
+        (tpdos, syncs.len())
+    }
+
+    #[test]
+    fn a_drive_late_at_the_servo_marker_is_paired_exactly() {
+        // Node 2 answers the SYNCs 17..=19 only after the SYNC of cycle 20, the servo part
+        // beginning at cycle 20: three answers to SYNCs before it come after its first SYNC.
+        let frames = log(60, 20, 5, |node, k| {
+            if node == 2 && (17..20).contains(&k) {
+                20
+            } else {
+                k
+            }
+        });
+        // What the check of a log begun at the servo marker saw (`329 TPDO1 for 326 SYNCs`).
+        let (tpdos, syncs) = counted_from_the_servo_marker(&frames, 2);
+        assert_eq!(tpdos, syncs + 3);
+        let log = check_log(frames, &[1, 2], 127);
+        assert_eq!(
+            log.answers[&2],
+            Answers {
+                syncs: 60,
+                tpdos: 60,
+                most_owed: 4,
+                owed_at_servo_marker: 3,
+            }
+        );
+        assert_eq!(log.answers[&1].most_owed, 1);
+        assert_eq!(log.answers[&1].owed_at_servo_marker, 0);
+    }
+
+    #[test]
+    #[should_panic(expected = "node 2: 61 TPDO1 for 60 SYNCs")]
+    fn a_tpdo_without_a_sync_fails() {
+        let mut frames = log(60, 20, 5, |_, k| k);
+        let extra = frames.iter().rposition(|f| f.id == 0x182).unwrap();
+        let copy = frames[extra].clone();
+        frames.insert(extra, copy);
+        check_log(frames, &[1, 2], 127);
+    }
+
+    #[test]
+    #[should_panic(expected = "node 1: 59 TPDO1 for 60 SYNCs")]
+    fn an_unanswered_sync_fails() {
+        let mut frames = log(60, 20, 5, |_, k| k);
+        let last = frames.iter().rposition(|f| f.id == 0x181).unwrap();
+        frames.remove(last);
+        check_log(frames, &[1, 2], 127);
+    }
 }
