@@ -80,6 +80,9 @@ pub struct CellFiles {
     pub goal: [f64; 6],
     /// The cell's rate as written (Hz).
     pub rate_hz: f64,
+    /// How many times slower than shipped the cell runs (shipped rate / `rate_hz`): its
+    /// periods are this much longer and its motion this much slower (slow motion).
+    pub time_scale: f64,
     /// Where the launcher takes the process binaries from.
     pub bin_dir: PathBuf,
     pub controller_toml: PathBuf,
@@ -206,6 +209,23 @@ fn number_at(table: &toml::Table, section: &str, key: &str) -> Option<f64> {
     as_number(section.get(key)?)
 }
 
+/// Every number of the array `table[key]` (if there is one) times `factor`.
+fn scale_array(
+    path: &Path,
+    table: &mut toml::Table,
+    key: &str,
+    factor: f64,
+) -> Result<(), HarnessError> {
+    let Some(items) = table.get_mut(key).and_then(|v| v.as_array_mut()) else {
+        return Ok(());
+    };
+    for item in items {
+        let value = as_number(item).ok_or_else(|| bad(path, format!("{key} is not numbers")))?;
+        *item = toml::Value::Float(value * factor);
+    }
+    Ok(())
+}
+
 fn array(values: &[f64; 6]) -> toml::Value {
     toml::Value::Array(values.iter().map(|v| toml::Value::Float(*v)).collect())
 }
@@ -231,10 +251,12 @@ impl CellFiles {
     /// - `rate_hz` (a factor k = shipped rate / new rate): cell `rate_hz`, camera-sim
     ///   `sim.frames_per_second`, tracker `tracker.period_s`, controller `loop.period_s`, the
     ///   joints file's `cycle_ms` and its `stream.fallback_grace_us`/`min_sync_spacing_us`
-    ///   (× k); the tracker's `window.margin_px` and `coast_growth_px` (× k: image motion
-    ///   the prediction misses over one frame, which grows with the period). Counts
-    ///   of cycles and periods (`stale_cycles`, `stale_periods`, `coast_frames`) stay, so
-    ///   their durations scale too;
+    ///   (× k); and the dynamics slowed alike (slow motion: each frame sees the image
+    ///   motion, each cycle the joint motion, of the shipped rate, so the tracker's windows
+    ///   stay as shipped): the laws' `gain` and `object_velocity_sigma` (÷ k), the
+    ///   controller's `safety.velocity_scale` (÷ k) and `max_acceleration` (÷ k²), the
+    ///   cell's `servo_lag_s` (× k). Counts of cycles and periods (`stale_cycles`,
+    ///   `stale_periods`, `coast_frames`) stay, so their durations scale too;
     /// - `stall_tolerance` S: every supervision time-out a stall of S would trip is raised to
     ///   cover it — heartbeat consumers, `missing_tpdo_cycles`, each joint's
     ///   `following_error_timeout_ms`, the bring-up SDO and transition time-outs, the stale
@@ -262,6 +284,7 @@ impl CellFiles {
             bus,
             goal: [0.0; 6],
             rate_hz: 0.0,
+            time_scale: 1.0,
             bin_dir: setup.bin_dir.map_or_else(crate::bin_dir, Path::to_owned),
         };
         let bus = toml::Value::String(files.bus.clone());
@@ -283,8 +306,10 @@ impl CellFiles {
         // How much longer a period is than shipped.
         let k = shipped_rate / rate;
         update_required(&cell_path, &mut cell, "cell", "rate_hz", |_| rate)?;
+        update(&cell_path, &mut cell, "cell", "servo_lag_s", |s| s * k)?;
         write_table(&cell_path, &cell)?;
         files.rate_hz = rate;
+        files.time_scale = k;
 
         let joints_sim_path = path("joints-sim.toml");
         let mut joints_sim = read_table(&joints_sim_path)?;
@@ -314,11 +339,6 @@ impl CellFiles {
         update_required(&tracker_path, &mut tracker, "tracker", "period_s", |s| {
             s * k
         })?;
-        if let Some(window) = tracker.get_mut("tracker").and_then(|t| t.as_table_mut()) {
-            for key in ["margin_px", "coast_growth_px"] {
-                update(&tracker_path, window, "window", key, |px| px * k)?;
-            }
-        }
 
         let mut controller = read_table(&files.controller_toml)?;
         let controller_path = files.controller_toml.clone();
@@ -327,6 +347,24 @@ impl CellFiles {
         })?;
         if let Some(goal) = setup.goal {
             set(&mut controller, "goal", "pose", array(&goal));
+        }
+        // Slow motion: the cell's dynamics k times slower, so that every frame sees the image
+        // motion, and every cycle the joint motion, of the shipped rate.
+        if let Some(law) = controller.get_mut("law").and_then(|l| l.as_table_mut()) {
+            for kind in ["pbvs", "ibvs", "hvs"] {
+                update(&controller_path, law, kind, "gain", |gain| gain / k)?;
+            }
+            scale_array(&controller_path, law, "object_velocity_sigma", 1.0 / k)?;
+        }
+        update_required(
+            &controller_path,
+            &mut controller,
+            "safety",
+            "velocity_scale",
+            |scale| scale / k,
+        )?;
+        if let Some(safety) = controller.get_mut("safety").and_then(|s| s.as_table_mut()) {
+            scale_array(&controller_path, safety, "max_acceleration", 1.0 / (k * k))?;
         }
 
         let mut launcher = read_table(&files.vservo_toml)?;
@@ -523,10 +561,22 @@ mod tests {
         assert_eq!(number_at(&controller, "loop", "stale_periods"), Some(25.0));
         let tracker = table("tracker.toml");
         assert!((tracker["tracker"]["period_s"].as_float().unwrap() - 0.04).abs() < 1e-12);
+        // Slow motion: image motion per frame as shipped, so the window margins as shipped.
         assert_eq!(
             tracker["tracker"]["window"]["margin_px"].as_float(),
-            Some(48.0)
+            Some(12.0)
         );
+        assert_eq!(number_at(&cell, "cell", "servo_lag_s"), Some(0.08));
+        let law = controller["law"].as_table().unwrap();
+        for kind in ["pbvs", "ibvs", "hvs"] {
+            assert_eq!(number_at(law, kind, "gain"), Some(1.25), "{kind}");
+        }
+        assert_eq!(
+            number_at(&controller, "safety", "velocity_scale"),
+            Some(0.125)
+        );
+        let acceleration = &controller["safety"]["max_acceleration"].as_array().unwrap();
+        assert_eq!(as_number(&acceleration[0]), Some(6.0 / 16.0));
         // The launcher still reads the rewritten file.
         let launcher = vservo_launcher::LauncherConfig::load(&files.vservo_toml).unwrap();
         assert!(

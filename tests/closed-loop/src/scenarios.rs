@@ -10,7 +10,8 @@ use crate::analysis::{
 };
 use crate::{Cell, HarnessError, TruthSample};
 
-/// How long a pose must stay within [`CONVERGED`] to count as settled.
+/// How long a pose must stay within [`CONVERGED`] to count as settled, at the shipped rate
+/// (a slowed cell holds `time_scale` times longer: its motion is that much slower).
 pub const HOLD: Duration = Duration::from_secs(1);
 
 /// How a run settled on a goal.
@@ -27,8 +28,8 @@ pub struct Settled {
 
 impl Cell {
     /// Waits until the true object pose, from the truths received since `since`, settles
-    /// within [`CONVERGED`] of `goal` and stays there for [`HOLD`] (by the truths' cell
-    /// time); at most `timeout`. On a time-out the error shows the true error once a second
+    /// within [`CONVERGED`] of `goal` and stays there for [`HOLD`] × the cell's
+    /// `time_scale` (by the truths' cell time); at most `timeout`. On a time-out the error shows the true error once a second
     /// and the controller's status.
     pub fn converge(
         &self,
@@ -38,9 +39,10 @@ impl Cell {
         what: &str,
     ) -> Result<Settled, HarnessError> {
         let goal_pose = pose(goal);
+        let hold = HOLD.mul_f64(self.files().time_scale);
         let result = self.wait_for(what, timeout, |record| {
             let truths = record.truths_since(since);
-            let after = settle_time(truths, &goal_pose, &CONVERGED, HOLD)?;
+            let after = settle_time(truths, &goal_pose, &CONVERGED, hold)?;
             Some(Settled {
                 after,
                 final_error: final_error(truths, &goal_pose)?,
@@ -143,7 +145,8 @@ pub struct Retarget {
     pub settled: Settled,
 }
 
-/// `start` (the default law), and once the arm moves and 0.2 s of cell time later (still
+/// `start` (the default law), and once the arm moves (faster than 0.05 rad/s) and 0.2 s of
+/// cell time later (both in slow motion on a slowed cell: ÷ and × its `time_scale`; still
 /// far from the first goal: the caller checks `at_retarget`), `before_retarget` and then
 /// `retarget --pose` to [`RETARGET_GOAL`]; then the convergence to it.
 pub fn retarget_mid_run(
@@ -154,8 +157,12 @@ pub fn retarget_mid_run(
     let first_goal = pose(&cell.files().goal);
     let started = Instant::now();
     cell.ctl_until_accepted(&["start"], Duration::from_secs(30))?;
-    cell.wait_for_motion(started, 0.05, timeout)?;
-    cell.wait_cycles((0.2 * cell.files().rate_hz).ceil() as usize, timeout)?;
+    let scale = cell.files().time_scale;
+    cell.wait_for_motion(started, 0.05 / scale, timeout)?;
+    cell.wait_cycles(
+        (0.2 * scale * cell.files().rate_hz).ceil() as usize,
+        timeout,
+    )?;
     let at_retarget = {
         let record = cell.record()?;
         let last = record
