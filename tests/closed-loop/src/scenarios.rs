@@ -114,6 +114,11 @@ impl Cell {
     }
 }
 
+/// How long `start` is retried at least (the controller refuses it until the tracker has
+/// fresh features; a loaded TCG guest took longer than 30 s once): the scenario's own
+/// time-out if longer.
+const START_PATIENCE: Duration = Duration::from_secs(30);
+
 /// The goal the retarget scenario moves to mid-run, as `vservoctl retarget --pose` takes it.
 pub const RETARGET_GOAL: [f64; 6] = [-1.0, 1.0, 33.0, 0.2, -0.15, 0.1];
 
@@ -130,7 +135,7 @@ pub struct Convergence {
 pub fn servo_under(cell: &Cell, law: &str, timeout: Duration) -> Result<Convergence, HarnessError> {
     let goal = cell.files().goal;
     let started = Instant::now();
-    cell.ctl_until_accepted(&["start", "--law", law], Duration::from_secs(30))?;
+    cell.ctl_until_accepted(&["start", "--law", law], START_PATIENCE.max(timeout))?;
     let settled = cell.converge(&goal, started, timeout, &format!("{law} convergence"))?;
     Ok(Convergence { settled, started })
 }
@@ -156,7 +161,7 @@ pub fn retarget_mid_run(
 ) -> Result<Retarget, HarnessError> {
     let first_goal = pose(&cell.files().goal);
     let started = Instant::now();
-    cell.ctl_until_accepted(&["start"], Duration::from_secs(30))?;
+    cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
     let scale = cell.files().time_scale;
     cell.wait_for_motion(started, 0.05 / scale, timeout)?;
     cell.wait_cycles(

@@ -6,12 +6,13 @@
 //! TPDO of each, no EMCY, no SDO or NMT while servoing, and the RPDO targets move to the
 //! joints the arm settles at.
 //!
-//! Under TCG the guest is about ten times slower than the host and stalls for 70–150 ms now
-//! and then, so the cell runs at [`RATE_HZ`] (every period scaled alike) with time-outs that
-//! ride through a stall of [`STALL_TOLERANCE`] (`CellSetup`, docs/testing.md). Assertions go
-//! by cycles, frames and events; wall time only bounds a hang. Figures are printed: frames
-//! published against the camera's ticks, skipped cell deadlines, the driver's missed cycles,
-//! how late the drives answered the SYNCs.
+//! Under TCG the guest is about ten times slower than the host and stalls now and then (up
+//! to about 1 s on a loaded machine), so the cell runs at [`RATE_HZ`] in slow motion (every
+//! period longer and every motion slower by the same factor, `CellSetup::rate_hz`) with
+//! time-outs that ride through a stall of [`STALL_TOLERANCE`] (`CellSetup`,
+//! docs/testing.md). Assertions go by cycles, frames and events; wall time only bounds a
+//! hang. Figures are printed: frames published against the camera's ticks, skipped cell
+//! deadlines, the driver's missed cycles, how late the drives answered the SYNCs.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -29,11 +30,15 @@ use vservo_joints::pdo::{Rpdo1, Tpdo1};
 use vservo_messages::JointStreamState;
 
 /// The cell's rate in the guest (shipped: 100 Hz): frames, tracker and control period, bus
-/// cycle (40 ms) and truth.
-const RATE_HZ: f64 = 25.0;
-/// Stalls the cell's time-outs ride through (heartbeats, TPDO misses, stale streams).
-const STALL_TOLERANCE: Duration = Duration::from_secs(1);
-/// Bounds a hang only: the laws settle in about 1.5 s of cell time.
+/// cycle (100 ms) and truth, and its motion ten times slower. The guest's camera renders
+/// about 11 frames/s (at 20 and 25 Hz it published 54–60 % of its ticks): at 10 Hz it keeps
+/// up with most ticks.
+const RATE_HZ: f64 = 10.0;
+/// Stalls the cell's time-outs ride through (heartbeats, TPDO misses, stale streams): the
+/// sim cell was measured late by up to 0.96 s on a loaded machine, and 1 s let a simulated
+/// drive's heartbeat consumer trip during the bring-up.
+const STALL_TOLERANCE: Duration = Duration::from_secs(2);
+/// Bounds a hang only: the laws settle in about 15 s of cell time at 10 Hz.
 const CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
 /// Marker frames of the log besides candump_log's start and end (ids no node uses, like
 /// those): the cell is up and the scenario begins; the scenario ended (the cell still runs).
@@ -414,6 +419,16 @@ fn converges_on_vcan(law: &str) {
 #[test]
 fn pbvs_converges_on_vcan_with_candump() {
     converges_on_vcan("pbvs");
+}
+
+#[test]
+fn ibvs_converges_on_vcan_with_candump() {
+    converges_on_vcan("ibvs");
+}
+
+#[test]
+fn hvs_converges_on_vcan_with_candump() {
+    converges_on_vcan("hvs");
 }
 
 /// The log checks on made-up logs (no bus needed).
