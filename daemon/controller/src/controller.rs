@@ -19,8 +19,8 @@ use vservo_math::robot::{
 use vservo_math::servo::{Estimate, Goal, LawKind, ServoTask};
 use vservo_messages::{
     CameraVelocity, ControllerState, ControllerStatus, GoalKind, JointSetpoint, JointState,
-    LawCode, OperatorCommand, OperatorRequest, OperatorResponse, PoseEstimate, Stamp, Text,
-    TrackedFeatures, TrackingState,
+    JointStreamState, LawCode, OperatorCommand, OperatorRequest, OperatorResponse, PoseEstimate,
+    Stamp, Text, TrackedFeatures, TrackingState,
 };
 
 use crate::config::ControllerConfig;
@@ -376,6 +376,29 @@ impl Controller {
         None
     }
 
+    /// While servoing: whether the joint driver follows this session. A driver that still
+    /// waits for a session, or has stopped the stream, a stale period after the `start` —
+    /// restarted meanwhile (it refuses sessions older than itself), or stopped — moves
+    /// nothing: hold, so that the operator's next `start` opens a new session.
+    fn session_problem(&self) -> Option<Text> {
+        let after_start = self
+            .joints
+            .sample_time_ns
+            .saturating_sub(self.session_start_ns);
+        if after_start <= self.stale_ns() {
+            return None;
+        }
+        match JointStreamState::from_code(self.joints.stream_state) {
+            Some(JointStreamState::Waiting) => Some(text(format_args!(
+                "the joint driver does not follow this session (restarted?): start again"
+            ))),
+            Some(JointStreamState::Stopped) => Some(text(format_args!(
+                "the joint driver stopped the set-point stream: start again"
+            ))),
+            _ => None,
+        }
+    }
+
     /// Whether the newest frame's inputs let the law run.
     fn inputs_problem(&self, features: &TrackedFeatures, pose: &PoseEstimate) -> Option<Text> {
         if features.stamp.sequence != pose.stamp.sequence {
@@ -493,6 +516,7 @@ impl Controller {
         if self.state == ControllerState::Servoing {
             if let Some(reason) = self
                 .joints_problem(now_ns)
+                .or_else(|| self.session_problem())
                 .or_else(|| self.inputs_problem(features, pose))
             {
                 self.begin_stop(reason, ControllerState::Holding);
@@ -539,7 +563,10 @@ impl Controller {
                     )),
                     ControllerState::Holding,
                 );
-            } else if let Some(reason) = self.joints_problem(now_ns) {
+            } else if let Some(reason) = self
+                .joints_problem(now_ns)
+                .or_else(|| self.session_problem())
+            {
                 self.begin_stop(reason, ControllerState::Holding);
             }
         }

@@ -16,7 +16,9 @@ use vservo_math::robot::{
     camera_screw_to_end_effector, conditioning, end_effector_screw_to_base, scale_linear_rows,
 };
 use vservo_math::servo::{Estimate, Goal, LawKind, ServoTask};
-use vservo_messages::{ControllerState, GoalKind, OperatorCommand, OperatorRequest, TrackingState};
+use vservo_messages::{
+    ControllerState, GoalKind, JointStreamState, OperatorCommand, OperatorRequest, TrackingState,
+};
 
 fn started(config: &ControllerConfig, cell: &mut Cell) -> Controller {
     let mut controller = Controller::new(config.clone());
@@ -535,4 +537,71 @@ fn states_change_only_by_command_or_safety_reason() {
         .unwrap();
     assert_eq!(controller.law(), LawKind::Hvs);
     assert_eq!(controller.state(), ControllerState::Servoing);
+}
+
+/// A joint driver restarted while the controller servos (faster than the stale-state
+/// time-out) refuses the running session and reports `waiting`: the controller holds instead
+/// of streaming into the void, and the operator's next `start` opens a session the new
+/// driver follows.
+#[test]
+fn a_driver_that_no_longer_follows_the_session_makes_the_controller_hold_until_start() {
+    let config = shipped_config();
+    let mut cell = Cell::at_start(&config);
+    let mut controller = started(&config, &mut cell);
+    let mut previous = moving(&mut controller, &mut cell, 15);
+    let first_session = controller.output().setpoint.session;
+    // Fresh joint states, but the restarted driver waits for a session and applies nothing.
+    let (mut frames, mut servoing_frames) = (0, 0);
+    while controller.state() != ControllerState::Holding {
+        if controller.state() == ControllerState::Servoing {
+            servoing_frames += 1;
+        }
+        let mut waiting = cell.joint_state();
+        waiting.stream_state = JointStreamState::Waiting as u32;
+        controller.observe_joints(&waiting);
+        let (f, p) = cell.frame();
+        let s = controller.step(&f, &p, cell.now_ns).setpoint;
+        assert_within_limits(&config, &previous, &s.increments);
+        previous = s.increments;
+        cell.advance();
+        frames += 1;
+        assert!(frames < 500, "not holding: {:?}", controller.state());
+    }
+    assert!(
+        controller
+            .last_reason()
+            .starts_with("the joint driver does not follow this session"),
+        "{}",
+        controller.last_reason()
+    );
+    // The session is older than the stale time-out: the first such state is enough.
+    assert_eq!(servoing_frames, 1);
+    // The operator's start: a new session.
+    let mut cell_at_rest = cell.joint_state();
+    cell_at_rest.stream_state = JointStreamState::Waiting as u32;
+    controller.observe_joints(&cell_at_rest);
+    controller
+        .command(Command::Start(None), cell.now_ns)
+        .expect("start accepted");
+    assert_eq!(controller.state(), ControllerState::Servoing);
+    let (f, p) = cell.frame();
+    let s = controller.step(&f, &p, cell.now_ns).setpoint;
+    assert_ne!(s.session, first_session);
+    assert_eq!(s.session_start_ns, cell.now_ns);
+    // Right after `start` a driver still waiting (it has not taken a set point of the new
+    // session yet) is no problem within the stale time-out.
+    cell.apply(&s);
+    for _ in 1..config.stale_periods {
+        let mut waiting = cell.joint_state();
+        waiting.stream_state = JointStreamState::Waiting as u32;
+        controller.observe_joints(&waiting);
+        let (f, p) = cell.frame();
+        let s = controller.step(&f, &p, cell.now_ns).setpoint;
+        cell.apply(&s);
+        assert_eq!(controller.state(), ControllerState::Servoing);
+    }
+    for _ in 0..20 {
+        cell.cycle(&mut controller);
+        assert_eq!(controller.state(), ControllerState::Servoing);
+    }
 }
