@@ -422,6 +422,19 @@ impl TrackerProcess {
     /// the only heap use per frame is iceoryx2's, one 48-byte loan state per published sample
     /// (docs/tracker.md).
     pub fn step(&mut self, shutdown: &Shutdown) -> Result<Step, ProcessError> {
+        self.step_beating(shutdown, &|| {})
+    }
+
+    /// [`step`](Self::step), calling `beat` for every frame received: one wake-up drains
+    /// every queued frame, and while the tracker is slower than the camera (acquisition on a
+    /// slow machine: seconds per frame under QEMU/TCG) new frames keep arriving, so the drain
+    /// can last longer than the watchdog allows although every frame is progress. [`run`]
+    /// passes the supervisor's beat.
+    pub fn step_beating(
+        &mut self,
+        shutdown: &Shutdown,
+        beat: &dyn Fn(),
+    ) -> Result<Step, ProcessError> {
         let mut sleeper = Sleeper::new(shutdown);
         sleeper.attach(&self.frames.listener)?;
         sleeper.attach(&self.velocity.listener)?;
@@ -446,7 +459,7 @@ impl TrackerProcess {
         }
         self.receive_screws()?;
         self.answer_requests()?;
-        let frames = self.track_frames()?;
+        let frames = self.track_frames(beat)?;
         Ok(Step::Handled { frames })
     }
 
@@ -515,7 +528,7 @@ impl TrackerProcess {
         Ok(())
     }
 
-    fn track_frames(&mut self) -> Result<u64, ProcessError> {
+    fn track_frames(&mut self, beat: &dyn Fn()) -> Result<u64, ProcessError> {
         let mut tracked = 0;
         while let Some(sample) = self
             .frames
@@ -523,6 +536,8 @@ impl TrackerProcess {
             .receive()
             .map_err(|source| MessageError::receive(&self.frames_name, source))?
         {
+            // Every frame received is progress, whatever becomes of it.
+            beat();
             let header = *sample.user_header();
             let sequence = header.stamp.sequence;
             if let Some(last) = self.last_sequence {
@@ -596,7 +611,7 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<ProcessStats, 
     }
     loop {
         supervisor.beat();
-        if process.step(shutdown)? == Step::Shutdown {
+        if process.step_beating(shutdown, &|| supervisor.beat())? == Step::Shutdown {
             break;
         }
         shown.record(&process.stats, process.last_features.tracking_state);

@@ -314,3 +314,36 @@ fn a_tracked_frame_costs_only_the_loans_of_its_two_messages() {
         drop(bench.poses.subscriber.receive().unwrap().unwrap());
     }
 }
+
+#[test]
+fn a_wake_up_that_drains_queued_frames_beats_once_per_frame() {
+    // Three frames queued before the tracker wakes (it was busy): the wake-up drains them, and
+    // the loop's heartbeat advances with each frame, so that a long drain (a tracker slower
+    // than its camera) is not taken for a stalled loop by the watchdog.
+    let mut bench = Bench::new(&namespace("drain-beats"));
+    let pose = start_pose();
+    for _ in 0..3 {
+        bench.publish_frame(&pose);
+    }
+    let beats = std::cell::Cell::new(0u32);
+    let mut tracked = 0;
+    for _ in 0..100 {
+        match bench
+            .process
+            .step_beating(&bench.shutdown, &|| beats.set(beats.get() + 1))
+            .unwrap()
+        {
+            Step::Handled { frames } => {
+                tracked += frames;
+                if tracked >= 3 {
+                    break;
+                }
+            }
+            Step::DeadlinePassed => {}
+            Step::Shutdown => panic!("shut down"),
+        }
+    }
+    assert_eq!(tracked, 3, "frames tracked");
+    assert_eq!(beats.get(), 3, "one beat per frame received");
+    assert_eq!(bench.process.stats().processed, 3);
+}
