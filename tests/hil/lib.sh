@@ -27,6 +27,7 @@ hil_log() { echo "hil: $*" >&2; }
 hil_ensure_packages() {
     local wanted=(qemu-system-x86 busybox-static cpio kmod can-utils v4l-utils iproute2
         util-linux libclang-dev clang linux-libc-dev python3
+        binutils # objcopy and strip: systemd/build-deb strips the packaged binaries
         libopencv-dev) # libopencv-dev: only the tracker benchmark (vservo-tracker-bench) links it
     local missing=()
     local pkg
