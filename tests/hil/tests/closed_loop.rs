@@ -45,9 +45,12 @@ const CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
 const SERVO_MARKER: u16 = 0x7ec;
 const SERVO_END_MARKER: u16 = 0x7eb;
 const MARKERS: [u16; 2] = [SERVO_MARKER, SERVO_END_MARKER];
-/// The last RPDO target of each drive is the joint the arm settled at, within this (rad):
-/// at rest the drives' lag leaves nothing between target and actual but rounding.
-const SETTLED_TARGET_RAD: f64 = 1e-4;
+/// The last RPDO target of each drive is the joint the arm settled at, within this (rad). At
+/// rest the drives' lag leaves nothing between target and actual but rounding; in slow motion
+/// (the guest, gains ÷ 10) the law is still closing its last fraction of a millimetre at the
+/// end of the hold: measured up to 1.1e-4 rad (HVS, 2026-12-18). 2e-4 rad is 0.1 mm at the
+/// arm's 50 cm reach, a tenth of the settle tolerance.
+const SETTLED_TARGET_RAD: f64 = 2e-4;
 
 /// target/release beside this binary's target/<profile>/deps, where run-suite builds the
 /// process binaries (optimised: a debug camera cannot render even on the host at speed).
