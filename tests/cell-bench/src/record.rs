@@ -132,6 +132,9 @@ pub struct Recorder {
     joint_states: Vec<(u64, u64, bool)>,
     /// (truth time, sequence).
     truths: Vec<(u64, u64)>,
+    /// First CAN-write time per applied frame whose set point the bench had not read yet
+    /// (it reads the streams in turn: a joint state can come out before its set point).
+    early_writes: BTreeMap<u64, u64>,
 }
 
 impl Recorder {
@@ -146,6 +149,7 @@ impl Recorder {
             setpoint_counter: Vec::with_capacity(cycles),
             joint_states: Vec::with_capacity(cycles),
             truths: Vec::with_capacity(cycles),
+            early_writes: BTreeMap::new(),
         }
     }
 
@@ -173,7 +177,12 @@ impl Recorder {
     }
 
     pub fn on_setpoint(&mut self, setpoint: &JointSetpoint) {
-        self.frame(setpoint.stamp).setpoint_publish_ns = Some(setpoint.publish_time_ns);
+        let early_write = self.early_writes.remove(&setpoint.stamp.sequence);
+        let frame = self.frame(setpoint.stamp);
+        frame.setpoint_publish_ns = Some(setpoint.publish_time_ns);
+        if let Some(write_ns) = early_write {
+            frame.can_write_ns.get_or_insert(write_ns);
+        }
         self.setpoint_counter
             .push((setpoint.setpoint_sequence, setpoint.publish_time_ns));
     }
@@ -186,11 +195,17 @@ impl Recorder {
         if state.applied == Stamp::default() {
             return;
         }
-        // Only a frame a set point was seen for: the driver keeps reporting the last one.
-        if let Some(frame) = self.frames.get_mut(&state.applied.sequence)
-            && frame.setpoint_publish_ns.is_some()
-        {
-            frame.can_write_ns.get_or_insert(state.write_time_ns);
+        // The first joint state that reports a frame's set point applied is its CAN write (the
+        // driver keeps reporting the last one); kept aside until the set point is read.
+        match self.frames.get_mut(&state.applied.sequence) {
+            Some(frame) if frame.setpoint_publish_ns.is_some() => {
+                frame.can_write_ns.get_or_insert(state.write_time_ns);
+            }
+            _ => {
+                self.early_writes
+                    .entry(state.applied.sequence)
+                    .or_insert(state.write_time_ns);
+            }
         }
     }
 
@@ -445,6 +460,39 @@ mod tests {
         assert_eq!(summary.losses.total(), 5);
         // The counter skipped 3 and 5 (never sent), seen as set points the bench missed.
         assert_eq!(summary.bench_missed_setpoints, 2);
+    }
+
+    #[test]
+    fn a_joint_state_read_before_its_set_point_still_counts_as_the_can_write() {
+        let mut recorder = Recorder::new();
+        let capture = 7 * PERIOD;
+        recorder.on_frame(&FrameHeader {
+            stamp: stamp(7),
+            publish_time_ns: capture + MS,
+            ..FrameHeader::default()
+        });
+        recorder.on_features(&TrackedFeatures {
+            stamp: stamp(7),
+            frame_publish_time_ns: capture + MS,
+            publish_time_ns: capture + 2 * MS,
+            ..TrackedFeatures::default()
+        });
+        // The bench happened to read the joint state first.
+        recorder.on_joint_state(&JointState {
+            applied: stamp(7),
+            sample_time_ns: capture + 4 * MS,
+            write_time_ns: capture + 4 * MS,
+            ..JointState::default()
+        });
+        recorder.on_setpoint(&JointSetpoint {
+            stamp: stamp(7),
+            setpoint_sequence: 7,
+            publish_time_ns: capture + 3 * MS,
+            ..JointSetpoint::default()
+        });
+        let summary = recorder.summarise(0, 1000 * PERIOD, PERIOD);
+        assert_eq!(summary.losses.setpoints_not_applied, 0);
+        assert_eq!(summary.end_to_end().p50_ns, 4 * MS);
     }
 
     #[test]
