@@ -205,13 +205,26 @@ fn cell_pose(sequence: u64) -> Isometry3<f64> {
 #[test]
 fn frames_are_in_step_with_the_cell_and_rendered_ahead_of_their_tick() {
     let scene = scene();
+    // The cell period: 10 ms as shipped, or longer where rendering is slow (a debug build
+    // in the TCG guest), so that a frame can be rendered ahead at all: 20 renders long.
+    let mut renderer = scene.renderer().unwrap();
+    let mut scratch = vec![0; 640 * 480];
+    let started = Instant::now();
+    for _ in 0..3 {
+        renderer
+            .render(&cell_pose(0), &[], &mut scratch, 640)
+            .unwrap();
+    }
+    let render_ns = started.elapsed().as_nanos() as u64 / 3;
+    let frames_per_second = (1_000_000_000 / (20 * render_ns).max(1)).clamp(1, 100) as u32;
+    let period_ns = 1_000_000_000 / u64::from(frames_per_second);
     let (node, _) = open_node("sim-source-test").unwrap();
     let services = Services::new(&node, &namespace("ahead"));
-    let mut source = SimSource::open(&services, &scene, 100, Duration::from_millis(200)).unwrap();
-    let period_ns = 10_000_000;
+    let stall = Duration::from_nanos(20 * period_ns);
+    let mut source = SimSource::open(&services, &scene, frames_per_second, stall).unwrap();
 
-    // The cell: a truth per 10 ms period on absolute deadlines, stamped with the period's
-    // start as the cell does, a different pose each period.
+    // The cell: a truth per period on absolute deadlines, stamped with the period's start as
+    // the cell does, a different pose each period.
     let running = Arc::new(AtomicBool::new(true));
     let start_ns = monotonic_now_ns();
     // (sequence, when its send returned) of every truth the cell sent.
@@ -242,12 +255,10 @@ fn frames_are_in_step_with_the_cell_and_rendered_ahead_of_their_tick() {
 
     let mut buffer = vec![MaybeUninit::<u8>::uninit(); 640 * 480];
     let (mut in_step, mut shown_ahead) = (0, 0);
-    let frames = 60;
+    let frames = 40;
     for k in 0..frames {
         let before = source.render_counts();
-        let (info, _) = source
-            .next_frame_into(Duration::from_secs(1), &mut buffer)
-            .unwrap();
+        let (info, _) = source.next_frame_into(stall, &mut buffer).unwrap();
         let ahead = source.render_counts().ahead > before.ahead;
         let stamp = info.timestamp.as_nanos() as u64;
         // Where in the cell's period the frame's exposure falls.
@@ -258,7 +269,7 @@ fn frames_are_in_step_with_the_cell_and_rendered_ahead_of_their_tick() {
             continue; // before the phase is locked (two truths are needed)
         }
         // Half a period after the cell's tick, but for a wake-up delayed on a loaded machine.
-        if (4_500_000..8_000_000).contains(&phase) {
+        if (period_ns * 45 / 100..period_ns * 80 / 100).contains(&phase) {
             in_step += 1;
         }
         // The frame shows the scene at its exposure: the newest truth sent by then — or the
