@@ -64,20 +64,30 @@ fn raw_fd(attachment: &impl FileDescriptorBased) -> RawFd {
     unsafe { attachment.file_descriptor().native_handle() }
 }
 
-/// Sleeps until `listener` is notified or `timeout` passes; a signal (EINTR) ends the sleep
-/// early. No shutdown pipe: for a loop that checks for shutdown itself, between short waits.
-/// Does not drain the listener (the caller's next receive does). Allocation-free.
-pub fn wait_for_notification(
-    listener: &Listener<ipc::Service>,
-    timeout: Duration,
-) -> Result<(), MessageError> {
-    let spec = libc::timespec {
-        tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
-        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+/// One `ppoll(2)` on `fds` (their `revents` cleared first) until one is readable, a signal
+/// or `timeout` (`None`: no deadline). EINTR is not an error: the caller decides whether to
+/// sleep again. Allocation-free.
+fn poll(fds: &mut [libc::pollfd], timeout: Option<Duration>) -> Result<(), MessageError> {
+    let spec = timeout.map(|r| libc::timespec {
+        tv_sec: r.as_secs().min(i64::MAX as u64) as libc::time_t,
+        tv_nsec: r.subsec_nanos() as libc::c_long,
+    });
+    let spec_ptr = spec
+        .as_ref()
+        .map_or(std::ptr::null(), |s| s as *const libc::timespec);
+    for fd in fds.iter_mut() {
+        fd.revents = 0;
+    }
+    // SAFETY: `fds` is a live slice of initialised pollfd entries; the timeout is null or
+    // points at a live timespec; a null signal mask keeps the current one.
+    let ready = unsafe {
+        libc::ppoll(
+            fds.as_mut_ptr(),
+            fds.len() as libc::nfds_t,
+            spec_ptr,
+            std::ptr::null(),
+        )
     };
-    let mut fd = readable(raw_fd(listener));
-    // SAFETY: one initialised pollfd, a live timespec, a null signal mask (the current one).
-    let ready = unsafe { libc::ppoll(&mut fd, 1, &spec, std::ptr::null()) };
     if ready < 0 {
         let error = std::io::Error::last_os_error();
         if error.kind() != std::io::ErrorKind::Interrupted {
@@ -85,6 +95,16 @@ pub fn wait_for_notification(
         }
     }
     Ok(())
+}
+
+/// Sleeps until `listener` is notified or `timeout` passes; a signal (EINTR) ends the sleep
+/// early. No shutdown pipe: for a loop that checks for shutdown itself, between short waits.
+/// Does not drain the listener (the caller's next receive does). Allocation-free.
+pub fn wait_for_notification(
+    listener: &Listener<ipc::Service>,
+    timeout: Duration,
+) -> Result<(), MessageError> {
+    poll(&mut [readable(raw_fd(listener))], Some(timeout))
 }
 
 impl<'a> Sleeper<'a> {
@@ -122,32 +142,7 @@ impl<'a> Sleeper<'a> {
                 return Ok(Wake::Shutdown);
             }
             let remaining = deadline.map(|d| d.saturating_duration_since(Instant::now()));
-            let spec = remaining.map(|r| libc::timespec {
-                tv_sec: r.as_secs().min(i64::MAX as u64) as libc::time_t,
-                tv_nsec: r.subsec_nanos() as libc::c_long,
-            });
-            let spec_ptr = spec
-                .as_ref()
-                .map_or(std::ptr::null(), |s| s as *const libc::timespec);
-            for fd in &mut self.fds {
-                fd.revents = 0;
-            }
-            // SAFETY: `fds` holds `1 + len` initialised pollfd entries; the timeout is null or
-            // points at a live timespec; a null signal mask keeps the current one.
-            let ready = unsafe {
-                libc::ppoll(
-                    self.fds.as_mut_ptr(),
-                    (1 + self.len) as libc::nfds_t,
-                    spec_ptr,
-                    std::ptr::null(),
-                )
-            };
-            if ready < 0 {
-                let error = std::io::Error::last_os_error();
-                if error.kind() != std::io::ErrorKind::Interrupted {
-                    return Err(MessageError::Wait(Box::new(SleeperError::Poll(error))));
-                }
-            }
+            poll(&mut self.fds[..1 + self.len], remaining)?;
             if self.shutdown.take() {
                 return Ok(Wake::Shutdown);
             }

@@ -171,13 +171,18 @@ impl SimSource {
         self.next_tick_ns += delay % self.period_ns;
     }
 
+    /// The newest truth, if it arrived within the stall time-out before `now_ns`.
+    fn fresh_truth(&self, now_ns: u64) -> Option<SimTruth> {
+        let (truth, received) = self.newest?;
+        (now_ns.saturating_sub(received) <= self.stale_after_ns).then_some(truth)
+    }
+
     /// The fresh truth the tick at `tick_ns` shows, if it is already known: the newest one, if
     /// no later cell period begins before the tick.
     fn truth_for_tick(&self, tick_ns: u64, now_ns: u64) -> Option<SimTruth> {
-        let (truth, received) = self.newest?;
-        let fresh = now_ns.saturating_sub(received) <= self.stale_after_ns;
+        let truth = self.fresh_truth(now_ns)?;
         let holds = truth.time_ns <= tick_ns && truth.time_ns + self.cell_period_ns? > tick_ns;
-        (fresh && holds).then_some(truth)
+        holds.then_some(truth)
     }
 
     /// Sleeps until a truth arrives or `deadline_ns` (CLOCK_MONOTONIC) passes.
@@ -233,9 +238,7 @@ impl SimSource {
             };
             self.next_tick_ns = tick + self.period_ns;
             // The tick (`now`, its exposure): the newest truth is the scene it shows.
-            if let Some((truth, received)) = self.newest
-                && now.saturating_sub(received) <= self.stale_after_ns
-            {
+            if let Some(truth) = self.fresh_truth(now) {
                 if rendered == Some(truth.sequence) {
                     self.renders.ahead += 1;
                 } else {
