@@ -189,7 +189,12 @@ impl<T: CanTransport> Amplifier<T> {
                     self.nmt_command(command)?;
                 }
             }
-            Cob::Sync if self.nmt == NmtState::Operational => self.sync()?,
+            Cob::Sync if self.nmt == NmtState::Operational => {
+                // Like a drive's own control cycle: faults raised since the last SYNC show
+                // in this SYNC's TPDO, even when frames keep the poll loop from its tick.
+                self.tick()?;
+                self.sync()?
+            }
             Cob::Rpdo1(n) if n == node && self.nmt == NmtState::Operational => {
                 if self.od.rpdo_active()
                     && let Some(rpdo) = Rpdo1::decode(node, frame)
@@ -245,7 +250,7 @@ impl<T: CanTransport> Amplifier<T> {
                 }
             }
         };
-        self.bus.send(&response.frame(self.node()))
+        self.send(&response.frame(self.node()))
     }
 
     fn enter(&mut self, next: DriveState) {
@@ -280,7 +285,7 @@ impl<T: CanTransport> Amplifier<T> {
                 register: 0,
                 vendor: [0; 5],
             };
-            return self.bus.send(&reset.frame(self.node()));
+            return self.send(&reset.frame(self.node()));
         }
         if word & 0x80 != 0 {
             return Ok(());
@@ -330,7 +335,7 @@ impl<T: CanTransport> Amplifier<T> {
                 register: self.od.error_register,
                 vendor: [0; 5],
             };
-            self.bus.send(&emcy.frame(self.node()))?;
+            self.send(&emcy.frame(self.node()))?;
         }
         Ok(())
     }
@@ -387,7 +392,7 @@ impl<T: CanTransport> Amplifier<T> {
                 statusword: self.statusword(&injection),
                 actual: self.od.actual,
             };
-            self.bus.send(&tpdo.frame(self.node()))?;
+            self.send(&tpdo.frame(self.node()))?;
         }
         Ok(())
     }
@@ -416,7 +421,7 @@ impl<T: CanTransport> Amplifier<T> {
             return Ok(());
         }
         self.next_heartbeat_ns = now + period;
-        self.bus.send(&nmt::heartbeat_frame(self.node(), self.nmt))
+        self.send(&nmt::heartbeat_frame(self.node(), self.nmt))
     }
 
     /// Time-driven duties: injected faults, heartbeat producer and consumer.
@@ -434,7 +439,7 @@ impl<T: CanTransport> Amplifier<T> {
                 register: self.od.error_register | 0x80,
                 vendor: [0; 5],
             };
-            self.bus.send(&emcy.frame(self.node()))?;
+            self.send(&emcy.frame(self.node()))?;
         }
         if injection.trip_fault {
             self.fault(None)?;
@@ -455,9 +460,16 @@ impl<T: CanTransport> Amplifier<T> {
                 register: 0x10,
                 vendor: [0; 5],
             };
-            self.bus.send(&emcy.frame(self.node()))?;
+            self.send(&emcy.frame(self.node()))?;
         }
         self.heartbeat(now, &injection)
+    }
+
+    /// Every frame goes out after the status snapshot is published, so a test that has seen
+    /// a frame never reads a snapshot older than it.
+    fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        self.publish();
+        self.bus.send(frame)
     }
 
     fn publish(&self) {
