@@ -744,6 +744,7 @@ impl Controller {
             stamp,
             publish_time_ns: 0,
             screw,
+            period_s: period,
         };
         self.last_output_ns = now_ns;
     }

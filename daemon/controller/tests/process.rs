@@ -124,6 +124,8 @@ fn the_process_serves_status_and_publishes_set_points_per_frame() {
         assert!(setpoint.setpoint_sequence > last_sequence);
         last_sequence = setpoint.setpoint_sequence;
         moved |= screw.screw.iter().any(|v| v.abs() > 1e-3);
+        // The tracker integrates screw × period per set point.
+        assert_eq!(screw.period_s, config.period_s);
     }
     assert!(moved, "servoing commands camera motion");
     let (t_before, _) = Cell::at_start(&config).error(&SEED_GOAL);

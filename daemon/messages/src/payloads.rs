@@ -481,8 +481,11 @@ pub struct OperatorResponse {
 }
 
 /// The camera velocity screw the controller commanded for a frame, in the camera frame
-/// (cm/s, rad/s: `[vx, vy, vz, ωx, ωy, ωz]`). The tracker's EKF takes it as the known input of
-/// its prediction (`ekf.motion_model = "camera_input"`), so the windows follow the arm's motion.
+/// (cm/s, rad/s: `[vx, vy, vz, ωx, ωy, ωz]`), and the control period it holds for: the set
+/// point of that frame moves the camera by `screw × period_s`. The tracker's EKF takes the
+/// sum of those moves since its last frame as the known input of its prediction
+/// (`ekf.motion_model = "camera_input"`), so the windows follow the arm's motion, also when
+/// frames were skipped (no set point, no motion).
 #[repr(C)]
 #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("VservoCameraVelocity")]
@@ -491,6 +494,8 @@ pub struct CameraVelocity {
     pub stamp: Stamp,
     pub publish_time_ns: u64,
     pub screw: [f64; 6],
+    /// The controller's period, s.
+    pub period_s: f64,
 }
 
 /// Ground truth of the simulated cell, published by the cell on every bus cycle: what the

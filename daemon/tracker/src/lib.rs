@@ -2,9 +2,9 @@
 //! frame, then per frame one small window per hole around the EKF's prediction, a sub-pixel
 //! centroid in each, and the EKF update with the features found.
 //!
-//! Per frame, [`Tracker::process`] takes a borrowed 8-bit frame and the camera screw commanded
-//! over the last period (the EKF's known input) and allocates nothing: every buffer is sized
-//! at [`Tracker::new`] for the camera's resolution.
+//! Per frame, [`Tracker::process`] takes a borrowed 8-bit frame and the camera displacement
+//! commanded since the previous frame (the EKF's known input) and allocates nothing: every
+//! buffer is sized at [`Tracker::new`] for the camera's resolution.
 //!
 //! States: searching (acquisition every frame until it succeeds) → tracking (≥ 4 features
 //! found) → coasting (fewer than 4: prediction only, windows growing each frame) → after
@@ -205,6 +205,9 @@ pub struct FeatureObservation {
 pub struct TrackOutput {
     pub sequence: u64,
     pub capture_time_ns: u64,
+    /// The time from the previous frame the EKF predicted over, s (the nominal period for
+    /// the first frame and for an implausible gap).
+    pub frame_gap_s: f64,
     pub status: TrackStatus,
     pub features: [FeatureObservation; MAX_FEATURES],
     pub len: usize,
@@ -295,6 +298,7 @@ impl Tracker {
             output: TrackOutput {
                 sequence: 0,
                 capture_time_ns: 0,
+                frame_gap_s: config.period_s,
                 status: TrackStatus::Searching,
                 features: [FeatureObservation::default(); MAX_FEATURES],
                 len: model.len(),
@@ -331,12 +335,13 @@ impl Tracker {
         (locked && o.points.valid_count() == self.len).then_some(o.points)
     }
 
-    /// Processes one frame. `camera_screw` is the camera velocity commanded over the period
-    /// that ended with this frame (camera frame, cm/s and rad/s).
+    /// Processes one frame. `camera_motion` is the camera displacement commanded since the
+    /// previous frame (camera frame, cm and rad: the sum of every set point's screw × period),
+    /// the EKF's known input over the frame gap.
     pub fn process(
         &mut self,
         frame: &FrameRef<'_>,
-        camera_screw: &Screw,
+        camera_motion: &Screw,
     ) -> Result<&TrackOutput, TrackerError> {
         frame.check(self.camera.intrinsics.resolution)?;
         let dt = match self.last_capture_ns {
@@ -351,12 +356,13 @@ impl Tracker {
             _ => self.config.period_s,
         };
         self.last_capture_ns = Some(frame.capture_time_ns);
+        self.output.frame_gap_s = dt;
         self.output.sequence = frame.sequence;
         self.output.capture_time_ns = frame.capture_time_ns;
         self.output.points = ImagePoints::empty(self.len);
         self.output.features = [FeatureObservation::default(); MAX_FEATURES];
         if self.locked {
-            self.track(frame, dt, camera_screw)?;
+            self.track(frame, dt, camera_motion)?;
         } else {
             self.acquire(frame);
         }
@@ -369,9 +375,9 @@ impl Tracker {
         &mut self,
         frame: &FrameRef<'_>,
         dt: f64,
-        camera_screw: &Screw,
+        camera_motion: &Screw,
     ) -> Result<(), TrackerError> {
-        self.ekf.predict(dt, camera_screw);
+        self.ekf.predict(dt, &(camera_motion / dt));
         let predictions = self.ekf.predicted_features();
         let predicted_pose = self.ekf.pose();
         let [w, h] = self.camera.intrinsics.resolution;

@@ -2,9 +2,9 @@
 //! tests run the same code): subscribe to the camera's frames and the controller's commanded
 //! camera screw, serve `TRACKER` requests (teach, re-acquire), sleep (allocation-free
 //! [`Sleeper`]) until a frame, a screw, a request, a signal or the stall deadline, track every
-//! frame read in place from shared memory with the newest screw as the EKF's input, and
-//! publish `TrackedFeatures` and `PoseEstimate` stamped with the frame's sequence and capture
-//! time.
+//! frame read in place from shared memory with the motion commanded since the last frame as
+//! the EKF's input, and publish `TrackedFeatures` and `PoseEstimate` stamped with the frame's
+//! sequence and capture time.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -288,11 +288,17 @@ pub fn features_message(output: &TrackOutput) -> TrackedFeatures {
     message
 }
 
-/// The pose message of one tracked frame (`camera_screw`: the screw commanded over the
-/// frame's period, for the object-velocity estimate).
-pub fn pose_message(output: &TrackOutput, tracker: &Tracker, camera_screw: &Screw) -> PoseEstimate {
+/// The pose message of one tracked frame (`camera_motion`: the camera displacement
+/// commanded over the frame gap, whose mean screw the object-velocity estimate takes).
+pub fn pose_message(
+    output: &TrackOutput,
+    tracker: &Tracker,
+    camera_motion: &Screw,
+) -> PoseEstimate {
     let pose = pose_vector_from_isometry(&output.pose);
-    let velocity = tracker.ekf().object_velocity(camera_screw);
+    let velocity = tracker
+        .ekf()
+        .object_velocity(&(camera_motion / output.frame_gap_s));
     PoseEstimate {
         stamp: Stamp {
             sequence: output.sequence,
@@ -322,22 +328,28 @@ pub enum Step {
     Handled { frames: u64 },
 }
 
-/// The newest commanded camera screw and when it arrived.
-#[derive(Debug, Default, Clone, Copy)]
-struct CommandedScrew {
-    screw: Screw,
-    /// CLOCK_MONOTONIC, ns; `None` before the first.
-    received_ns: Option<u64>,
+/// The camera displacement commanded since the last tracked frame: every set point moves
+/// the camera by its screw × period, and the arm moves only by set points, so the sum is the
+/// EKF's input however many frames (and so set points) a stall skipped. Zero when nothing
+/// was commanded: the controller holds, stopped or is not running.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+struct CommandedMotion {
+    displacement: Screw,
 }
 
-impl CommandedScrew {
-    /// The EKF input for a frame tracked now: the newest screw if it arrived within
-    /// `max_age_ns`, else zero (the controller is not servoing, or it stopped).
-    fn input(&self, now_ns: u64, max_age_ns: u64) -> Screw {
-        match self.received_ns {
-            Some(at) if now_ns.saturating_sub(at) <= max_age_ns => self.screw,
-            _ => Screw::zeros(),
-        }
+impl CommandedMotion {
+    fn add(&mut self, command: &CameraVelocity) {
+        let period = if command.period_s.is_finite() && command.period_s > 0.0 {
+            command.period_s
+        } else {
+            0.0
+        };
+        self.displacement += Screw::from_column_slice(&command.screw) * period;
+    }
+
+    /// The motion for the frame tracked now; the next frame's starts from zero.
+    fn take(&mut self) -> Screw {
+        std::mem::take(&mut self.displacement)
     }
 }
 
@@ -355,9 +367,7 @@ pub struct TrackerProcess {
     features: Outlet<TrackedFeatures, ()>,
     poses: Outlet<PoseEstimate, ()>,
     stall_timeout: Duration,
-    /// Two tracker periods: an older screw is not used.
-    screw_max_age_ns: u64,
-    screw: CommandedScrew,
+    motion: CommandedMotion,
     stats: ProcessStats,
     last_sequence: Option<u64>,
     stalled: bool,
@@ -390,10 +400,9 @@ impl TrackerProcess {
             features,
             poses,
             stall_timeout: config.stall_timeout,
-            screw_max_age_ns: (2.0 * tracker.config().period_s * 1e9) as u64,
             tracker,
             _node: node,
-            screw: CommandedScrew::default(),
+            motion: CommandedMotion::default(),
             stats: ProcessStats::default(),
             last_sequence: None,
             stalled: false,
@@ -417,7 +426,7 @@ impl TrackerProcess {
     }
 
     /// Sleeps until a frame, a camera screw, a request, a signal or the stall deadline, then
-    /// handles everything pending: screws first (the newest is this frame's EKF input), then
+    /// handles everything pending: screws first (their motion is the next frame's EKF input), then
     /// requests (a `Reacquire` applies to the frames below), then the frames. After start-up
     /// the only heap use per frame is iceoryx2's, one 48-byte loan state per published sample
     /// (docs/tracker.md).
@@ -470,10 +479,7 @@ impl TrackerProcess {
             .receive()
             .map_err(|source| MessageError::receive(&self.velocity_name, source))?
         {
-            self.screw = CommandedScrew {
-                screw: Screw::from_column_slice(&sample.screw),
-                received_ns: Some(monotonic_now_ns()),
-            };
+            self.motion.add(&sample);
         }
         Ok(())
     }
@@ -553,7 +559,7 @@ impl TrackerProcess {
                 tracing::info!(sequence, "frame stall ended");
                 self.stalled = false;
             }
-            let camera_screw = self.screw.input(monotonic_now_ns(), self.screw_max_age_ns);
+            let camera_motion = self.motion.take();
             // The pixels are read where the camera wrote them: in the shared-memory sample.
             let frame = FrameRef {
                 pixels: sample.payload(),
@@ -563,7 +569,7 @@ impl TrackerProcess {
                 sequence,
                 capture_time_ns: header.stamp.capture_time_ns,
             };
-            let output = match self.tracker.process(&frame, &camera_screw) {
+            let output = match self.tracker.process(&frame, &camera_motion) {
                 Ok(output) => *output,
                 Err(error) => {
                     tracing::warn!(sequence, %error, "frame refused");
@@ -573,7 +579,7 @@ impl TrackerProcess {
             };
             drop(sample);
             let mut features_message = features_message(&output);
-            let mut pose_message = pose_message(&output, &self.tracker, &camera_screw);
+            let mut pose_message = pose_message(&output, &self.tracker, &camera_motion);
             let now = monotonic_now_ns();
             features_message.frame_publish_time_ns = header.publish_time_ns;
             features_message.publish_time_ns = now;
@@ -740,18 +746,37 @@ coast_frames = 4
     }
 
     #[test]
-    fn a_screw_older_than_its_age_limit_is_not_used() {
-        let none = CommandedScrew::default();
-        assert_eq!(none.input(5_000, 20), Screw::zeros());
-        let screw = CommandedScrew {
-            screw: Screw::new(1.0, 2.0, 3.0, 0.1, 0.2, 0.3),
-            received_ns: Some(1_000),
+    fn the_commanded_motion_is_the_sum_of_the_set_points_since_the_last_frame() {
+        let command = |screw: [f64; 6], period_s: f64| CameraVelocity {
+            screw,
+            period_s,
+            ..CameraVelocity::default()
         };
-        assert_eq!(screw.input(1_000, 20), screw.screw);
-        assert_eq!(screw.input(1_020, 20), screw.screw);
-        assert_eq!(screw.input(1_021, 20), Screw::zeros());
-        // A clock read before the arrival (another thread) counts as fresh.
-        assert_eq!(screw.input(900, 20), screw.screw);
+        let mut motion = CommandedMotion::default();
+        assert_eq!(
+            motion.take(),
+            Screw::zeros(),
+            "nothing commanded, no motion"
+        );
+        motion.add(&command([1.0, 2.0, 3.0, 0.1, 0.2, 0.3], 0.01));
+        assert_eq!(
+            motion.take(),
+            Screw::new(0.01, 0.02, 0.03, 0.001, 0.002, 0.003)
+        );
+        assert_eq!(
+            motion.take(),
+            Screw::zeros(),
+            "a frame takes the motion once"
+        );
+        // Two set points before one frame (the tracker late) move the camera twice.
+        motion.add(&command([1.0, 0.0, 0.0, 0.0, 0.0, 0.5], 0.1));
+        motion.add(&command([3.0, 0.0, 0.0, 0.0, 0.0, 0.5], 0.1));
+        let moved = motion.take();
+        assert!((moved - Screw::new(0.4, 0.0, 0.0, 0.0, 0.0, 0.1)).norm() < 1e-12);
+        // A command without a valid period moves nothing.
+        motion.add(&command([1.0; 6], f64::NAN));
+        motion.add(&command([1.0; 6], -0.01));
+        assert_eq!(motion.take(), Screw::zeros());
     }
 
     #[test]

@@ -125,6 +125,7 @@ impl Bench {
                 },
                 publish_time_ns: 0,
                 screw: std::array::from_fn(|i| screw[i]),
+                period_s: PERIOD_NS as f64 * 1e-9,
             })
             .unwrap();
     }
@@ -135,13 +136,16 @@ fn start_pose() -> Isometry3<f64> {
 }
 
 /// Moves the camera at `screw` for `frames` frames (the object appears to move the other
-/// way), publishing the screw before each frame when `commanded`; returns the norm of the
-/// last object-velocity estimate and the last pose error (cm).
+/// way), publishing the screw before each frame when `commanded`; with `skip_every` n the
+/// camera drops the tick before every n-th frame (no frame, so no set point and no motion
+/// then: that frame comes two periods after the last with one period's motion). Returns
+/// the largest object-velocity estimate and pose error (cm) over the last half of the frames.
 fn run_camera_motion(
     test: &str,
     screw: Vector6<f64>,
     commanded: bool,
     frames: usize,
+    skip_every: Option<usize>,
 ) -> (f64, f64) {
     let mut bench = Bench::new(&namespace(test));
     let mut pose = start_pose();
@@ -154,11 +158,14 @@ fn run_camera_motion(
             Some(TrackingState::Tracking)
         );
     }
-    let mut last = (0.0, 0.0);
-    for _ in 0..frames {
+    let mut worst: (f64, f64) = (0.0, 0.0);
+    for k in 0..frames {
         pose = exp_twist(&screw, PERIOD_NS as f64 * 1e-9).inverse() * pose;
         if commanded {
             bench.send_screw(&screw);
+        }
+        if skip_every.is_some_and(|n| k % n == n - 1) {
+            bench.sequence += 1;
         }
         bench.publish_frame(&pose);
         let (features, estimate) = bench.track_one();
@@ -172,17 +179,20 @@ fn run_camera_motion(
         let error = (Vector6::from_row_slice(&estimate.pose) - truth)
             .fixed_rows::<3>(0)
             .norm();
-        last = (velocity.fixed_rows::<3>(0).norm(), error);
+        if k >= frames / 2 {
+            worst.0 = worst.0.max(velocity.fixed_rows::<3>(0).norm());
+            worst.1 = worst.1.max(error);
+        }
     }
-    last
+    worst
 }
 
 #[test]
 fn the_commanded_screw_is_the_prediction_input() {
     // 20 cm/s sideways and 0.3 rad/s about the optical axis: ~4 px per frame at 30 cm.
     let screw = Vector6::new(20.0, 0.0, 0.0, 0.0, 0.0, 0.3);
-    let (with_velocity, with_error) = run_camera_motion("screw-on", screw, true, 40);
-    let (without_velocity, without_error) = run_camera_motion("screw-off", screw, false, 40);
+    let (with_velocity, with_error) = run_camera_motion("screw-on", screw, true, 40, None);
+    let (without_velocity, without_error) = run_camera_motion("screw-off", screw, false, 40, None);
     println!(
         "object velocity |v_o| with the screw {with_velocity:.2} cm/s, without {without_velocity:.2} cm/s; \
          pose error with {with_error:.3} cm, without {without_error:.3} cm"
@@ -191,6 +201,25 @@ fn the_commanded_screw_is_the_prediction_input() {
     assert!(with_velocity < 2.0, "{with_velocity}");
     // Without it the rates must absorb the camera's motion: the object appears to move.
     assert!(without_velocity > 5.0, "{without_velocity}");
+}
+
+/// A frame after a skipped tick is predicted with the motion commanded since the last frame
+/// (one set point), not the newest screw over the whole gap: the object is still seen as
+/// still, and the estimate stays on it.
+#[test]
+fn a_skipped_tick_adds_no_commanded_motion() {
+    let screw = Vector6::new(20.0, 0.0, 0.0, 0.0, 0.0, 0.3);
+    let (steady_velocity, steady_error) = run_camera_motion("gaps-off", screw, true, 40, None);
+    let (velocity, error) = run_camera_motion("gaps-on", screw, true, 40, Some(2));
+    println!(
+        "every other frame after a skipped tick: object velocity |v_o| {velocity:.2} cm/s, pose \
+         error {error:.3} cm; without skips {steady_velocity:.2} cm/s, {steady_error:.3} cm"
+    );
+    assert!(velocity < 2.0, "{velocity}");
+    assert!(
+        error < 2.0 * steady_error.max(0.01),
+        "{error} vs {steady_error}"
+    );
 }
 
 /// Sends `command` from a client in another thread (its own node) while this thread steps the

@@ -129,7 +129,7 @@ fn tracking_holds_through_ten_pixels_per_frame() {
     let mut moved: f64 = 0.0;
     for k in 0..22 {
         let (truth, frame) = scene.render(&truth_pose, &[]);
-        let out = tracker.process(&frame, &screw_last).unwrap();
+        let out = tracker.process(&frame, &(screw_last * 0.01)).unwrap();
         assert!(
             matches!(out.status, TrackStatus::Acquired | TrackStatus::Tracking),
             "{k}: {:?} {:?}",
