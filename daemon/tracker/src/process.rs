@@ -24,7 +24,7 @@ use vservo_messages::{
 };
 use vservo_runtime::{RealtimeConfig, SupervisionError, Supervisor, apply_realtime};
 
-use crate::{FrameRef, TrackOutput, TrackStatus, Tracker, TrackerConfig, TrackerError};
+use crate::{FrameRef, Rejection, TrackOutput, TrackStatus, Tracker, TrackerConfig, TrackerError};
 
 /// Errors name the file and the key (shared by every process's configuration).
 pub use vservo_runtime::ConfigFileError as ConfigError;
@@ -374,6 +374,8 @@ pub struct TrackerProcess {
     /// The messages of the last tracked frame (what `Teach` answers with).
     last_features: TrackedFeatures,
     last_pose: PoseEstimate,
+    /// The state of the last tracked frame: its changes are logged.
+    last_state: TrackingState,
 }
 
 impl TrackerProcess {
@@ -408,6 +410,7 @@ impl TrackerProcess {
             stalled: false,
             last_features: TrackedFeatures::default(),
             last_pose: PoseEstimate::default(),
+            last_state: TrackingState::Acquiring,
         };
         tracing::info!(
             frames = frames.name(),
@@ -578,6 +581,7 @@ impl TrackerProcess {
                 }
             };
             drop(sample);
+            self.log_state_change(&output);
             let mut features_message = features_message(&output);
             let mut pose_message = pose_message(&output, &self.tracker, &camera_motion);
             let now = monotonic_now_ns();
@@ -594,6 +598,49 @@ impl TrackerProcess {
             tracked += 1;
         }
         Ok(tracked)
+    }
+}
+
+impl TrackerProcess {
+    /// Logs a change of the tracking state, with what each feature's window found when
+    /// features went missing (once per change, so a fault path only).
+    fn log_state_change(&mut self, output: &TrackOutput) {
+        let state = tracking_state(output.status);
+        if state == self.last_state {
+            return;
+        }
+        let from = std::mem::replace(&mut self.last_state, state);
+        let features = &output.features[..output.len];
+        let valid = features.iter().filter(|f| f.valid).count();
+        let gap_ms = output.frame_gap_s * 1e3;
+        match state {
+            TrackingState::Tracking => {
+                tracing::info!(sequence = output.sequence, ?from, valid, "tracking")
+            }
+            TrackingState::Acquiring => {
+                tracing::info!(
+                    sequence = output.sequence,
+                    ?from,
+                    "searching the full frame"
+                )
+            }
+            TrackingState::Coasting | TrackingState::Lost => {
+                let rejections: [Option<Rejection>; vservo_math::MAX_FEATURES] =
+                    std::array::from_fn(|j| features.get(j).and_then(|f| f.rejection));
+                let window_px: [u32; vservo_math::MAX_FEATURES] =
+                    std::array::from_fn(|j| features.get(j).map_or(0, |f| f.window.width()));
+                tracing::warn!(
+                    sequence = output.sequence,
+                    ?from,
+                    to = ?state,
+                    valid,
+                    gap_ms,
+                    rejections = ?&rejections[..output.len],
+                    window_px = ?&window_px[..output.len],
+                    "features missing"
+                )
+            }
+        }
     }
 }
 

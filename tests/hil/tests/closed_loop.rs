@@ -44,7 +44,8 @@ const CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
 /// those): the cell is up and the scenario begins; the scenario ended (the cell still runs).
 const SERVO_MARKER: u16 = 0x7ec;
 const SERVO_END_MARKER: u16 = 0x7eb;
-const MARKERS: [u16; 2] = [SERVO_MARKER, SERVO_END_MARKER];
+const RETARGET_MARKER: u16 = 0x7ed;
+const MARKERS: [u16; 3] = [SERVO_MARKER, SERVO_END_MARKER, RETARGET_MARKER];
 /// The last RPDO target of each drive is the joint the arm settled at, within this (rad). At
 /// rest the drives' lag leaves nothing between target and actual but rounding; in slow motion
 /// (the guest, gains ÷ 10) the law is still closing its last fraction of a millimetre at the
@@ -432,6 +433,53 @@ fn ibvs_converges_on_vcan_with_candump() {
 #[test]
 fn hvs_converges_on_vcan_with_candump() {
     converges_on_vcan("hvs");
+}
+
+/// `scenarios::retarget_mid_run` (the default law): a retarget sent while the arm moves
+/// towards the start-up goal, marked in the log, converges on the new goal by ground truth;
+/// the RPDO targets from the cycle after the marker approach the joints it settles at.
+#[test]
+fn a_retarget_mid_run_converges_on_vcan_with_candump() {
+    let started = Instant::now();
+    let Some(((run, record), log, joints)) = on_vcan("vcan-retarget", |cell, candump| {
+        let run = scenarios::retarget_mid_run(cell, CONVERGE_TIMEOUT, || {
+            candump.mark(RETARGET_MARKER).unwrap()
+        })
+        .unwrap_or_else(|error| panic!("{error}"));
+        (run, cell.record().unwrap().clone())
+    }) else {
+        return;
+    };
+    check_driver_states(&record, run.started);
+    print_pace("retarget", &record, run.started, 1.0 / RATE_HZ, &log);
+    assert!(
+        !run.at_retarget.within(&CONVERGED),
+        "already at the first goal: {:?}",
+        run.at_retarget
+    );
+    println!(
+        "retarget on vcan0 at {} Hz: sent {:.2} s after start ({:.2} cm, {:.3} rad from the first goal); \
+         settled on the new goal {:.2} s after it ({} truths), final true error {:.3} mm, {:.3} mrad; \
+         the test took {:.0} s",
+        RATE_HZ,
+        run.retargeted.duration_since(run.started).as_secs_f64(),
+        run.at_retarget.translation_cm,
+        run.at_retarget.rotation_rad,
+        run.settled.after.as_secs_f64(),
+        run.settled.truths,
+        run.settled.final_error.translation_cm * 10.0,
+        run.settled.final_error.rotation_rad * 1e3,
+        started.elapsed().as_secs_f64()
+    );
+    let marker = candump_log::marker(&log.frames, RETARGET_MARKER).expect("the retarget marker");
+    // The first cycle closed by a SYNC after the marker: its RPDOs were sent after the
+    // retarget was.
+    let cycle = log.syncs[1..].partition_point(|&sync| sync < marker);
+    check_approach(
+        "after the retarget",
+        &log.targets(&joints, cycle),
+        &run.settled,
+    );
 }
 
 /// The log checks on made-up logs (no bus needed).
