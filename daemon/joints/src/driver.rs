@@ -27,6 +27,17 @@ pub struct SetPoint {
     pub increments: [f64; MAX_JOINTS],
 }
 
+/// What [`JointDriver::submit`] did with a set point.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Submitted {
+    /// Waits for the next cycle.
+    Pending,
+    /// Merged with the one already waiting (increments summed).
+    Merged,
+    /// Not followed: an old or repeated sequence, or a session from before this driver.
+    Ignored,
+}
+
 /// The supervision state of the set-point stream.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum StreamState {
@@ -169,8 +180,11 @@ impl<T: CanTransport> JointDriver<T> {
         self.sessions_not_before_ns = Some(ns);
     }
 
-    /// Offers a set point; the newest one wins at the next cycle.
-    pub fn submit(&mut self, set_point: SetPoint) {
+    /// Offers a set point for the next cycle. Several before one cycle (a burst after a
+    /// hiccup) are merged: the newest's sequence and capture time with the sum of their
+    /// increments, since each is motion the controller commanded (and the tracker's EKF
+    /// predicts with) — dropping one would lose it. Returns what became of it.
+    pub fn submit(&mut self, set_point: SetPoint) -> Submitted {
         if set_point.session != 0
             && self
                 .sessions_not_before_ns
@@ -183,7 +197,7 @@ impl<T: CanTransport> JointDriver<T> {
                 );
                 self.refused_session = set_point.session;
             }
-            return;
+            return Submitted::Ignored;
         }
         if set_point.session != self.session {
             // A new session: its sequence starts afresh; after a stale stop only an operator
@@ -201,9 +215,26 @@ impl<T: CanTransport> JointDriver<T> {
             }
         }
         let newer = |last: Option<u64>| last.is_none_or(|l| set_point.sequence > l);
-        if newer(self.last_sequence) && newer(self.pending.map(|p| p.sequence)) {
-            self.pending = Some(set_point);
+        if !newer(self.last_sequence) || !newer(self.pending.map(|p| p.sequence)) {
+            return Submitted::Ignored;
         }
+        match self.pending.replace(set_point) {
+            None => Submitted::Pending,
+            Some(earlier) => {
+                let merged = self.pending.as_mut().expect("just set");
+                for (sum, earlier) in merged.increments.iter_mut().zip(earlier.increments) {
+                    // A non-finite increment is ignored, as when applied alone.
+                    let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
+                    *sum = finite(*sum) + finite(earlier);
+                }
+                Submitted::Merged
+            }
+        }
+    }
+
+    /// Whether a set point waits for the next cycle.
+    pub fn has_pending(&self) -> bool {
+        self.pending.is_some()
     }
 
     /// After a controlled stop: accept set points again (holding until one arrives).

@@ -4,9 +4,8 @@
 //! by up to a period), never two SYNCs closer than `stream.min_sync_spacing_us`; when none
 //! comes by the last SYNC + cycle + `stream.fallback_grace_us`, and in every other state, the
 //! cycle runs on its absolute-deadline timer, draining the subscriber without blocking. The
-//! freshest set point wins, older ones are counted as superseded. Every cycle publishes a
-//! [`JointState`]. Stale streams are
-//! the driver's business; on SIGTERM/SIGINT the joints come to a controlled stop first.
+//! set points that arrive before one cycle are merged (increments summed). Every cycle
+//! publishes a [`JointState`]. Stale streams are the driver's business; on SIGTERM/SIGINT the joints come to a controlled stop first.
 //! The configuration is [`ProcessConfig`] (`config/joints.toml`).
 
 use std::path::PathBuf;
@@ -25,7 +24,7 @@ use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realti
 use crate::MAX_JOINTS;
 use crate::clock::MonotonicClock;
 use crate::config::{ConfigError, JointsConfig};
-use crate::driver::{JointDriver, JointStates, SetPoint, StreamState};
+use crate::driver::{JointDriver, JointStates, SetPoint, StreamState, Submitted};
 use crate::master::{BringUpError, Master};
 pub use crate::process_config::ProcessConfig;
 
@@ -61,8 +60,9 @@ pub struct RunStats {
     pub cycles: u64,
     /// Set points taken from the subscriber.
     pub received: u64,
-    /// Set points replaced by a fresher one within the same cycle (never submitted).
-    pub superseded: u64,
+    /// Set points merged into a later one before their cycle (a burst: one cycle carries
+    /// the sum of their increments).
+    pub merged: u64,
     /// Cycles run at once on a set point's arrival (frame-synchronous); the rest ran on the
     /// timer.
     pub triggered: u64,
@@ -74,8 +74,8 @@ impl std::fmt::Display for RunStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "cycles={} triggered={} received={} superseded={} stop_cycles={}",
-            self.cycles, self.triggered, self.received, self.superseded, self.stop_cycles
+            "cycles={} triggered={} received={} merged={} stop_cycles={}",
+            self.cycles, self.triggered, self.received, self.merged, self.stop_cycles
         )
     }
 }
@@ -191,25 +191,42 @@ fn stop_cycle_bound(config: &JointsConfig) -> u64 {
     (ramp_s / config.cycle_s()).ceil() as u64 + 10
 }
 
-/// Takes every set point waiting in the subscriber; the freshest wins, the ones it replaces
-/// are counted as superseded.
-fn take_set_points(
+/// Submits every set point waiting in the subscriber to the driver, which merges those
+/// before one cycle (counted as `merged`). Returns the sequence and stamp of the newest one
+/// it followed, if any.
+fn take_set_points<T: CanTransport>(
     set_points: &Inlet<JointSetpoint, ()>,
     service: &str,
-    freshest: &mut Option<JointSetpoint>,
+    driver: &mut JointDriver<T>,
     stats: &mut RunStats,
-) -> Result<(), ProcessError> {
+) -> Result<Option<(u64, Stamp)>, ProcessError> {
+    let joints = driver.master().joints();
+    let mut newest = None;
     while let Some(sample) = set_points
         .subscriber
         .receive()
         .map_err(|source| MessageError::receive(service, source))?
     {
         stats.received += 1;
-        if freshest.replace(*sample.payload()).is_some() {
-            stats.superseded += 1;
+        let set_point = sample.payload();
+        let mut increments = [0.0; MAX_JOINTS];
+        let used = (set_point.count as usize).min(joints);
+        increments[..used].copy_from_slice(&set_point.increments[..used]);
+        let submitted = driver.submit(SetPoint {
+            sequence: set_point.setpoint_sequence,
+            session: set_point.session,
+            session_start_ns: set_point.session_start_ns,
+            capture_time_ns: set_point.stamp.capture_time_ns,
+            increments,
+        });
+        match submitted {
+            Submitted::Ignored => continue,
+            Submitted::Merged => stats.merged += 1,
+            Submitted::Pending => {}
         }
+        newest = Some((set_point.setpoint_sequence, set_point.stamp));
     }
-    Ok(())
+    Ok(newest)
 }
 
 /// How the next cycle starts.
@@ -225,25 +242,24 @@ enum Trigger {
 /// Frame-synchronous wait: sleeps (ppoll, no polling) until a set point is there and the last
 /// SYNC is at least `spacing_ns` old, or until the timer's fallback deadline.
 fn await_set_point<T: CanTransport>(
-    driver: &JointDriver<T>,
+    driver: &mut JointDriver<T>,
     sleeper: &mut Sleeper<'_>,
-    take: &mut impl FnMut(&mut Option<JointSetpoint>) -> Result<(), ProcessError>,
-    freshest: &mut Option<JointSetpoint>,
+    take: &mut impl FnMut(&mut JointDriver<T>) -> Result<(), ProcessError>,
     spacing_ns: u64,
 ) -> Result<Trigger, ProcessError> {
     let fallback_ns = driver.master().next_deadline_ns();
     let earliest_ns = driver.master().last_sync_ns() + spacing_ns;
     loop {
-        take(freshest)?;
+        take(driver)?;
         let now = driver.now_ns();
-        if freshest.is_some() && now >= earliest_ns {
+        if driver.has_pending() && now >= earliest_ns {
             return Ok(Trigger::SetPoint);
         }
         if now >= fallback_ns {
             return Ok(Trigger::Timer);
         }
-        // A set point before the minimum spacing waits for it (later ones supersede it).
-        let until = if freshest.is_some() {
+        // A set point before the minimum spacing waits for it (later ones merge into it).
+        let until = if driver.has_pending() {
             earliest_ns.min(fallback_ns)
         } else {
             fallback_ns
@@ -297,32 +313,22 @@ pub fn run_driver<T: CanTransport>(
             }
             driver.stop();
         } else {
-            let mut freshest: Option<JointSetpoint> = None;
-            let mut take = |freshest: &mut Option<JointSetpoint>| {
-                take_set_points(set_points, set_point_service, freshest, &mut stats)
+            let mut take = |driver: &mut JointDriver<T>| {
+                if let Some(newest) =
+                    take_set_points(set_points, set_point_service, driver, &mut stats)?
+                {
+                    submitted = Some(newest);
+                }
+                Ok(())
             };
             if frame_synchronous && driver.set_points_trigger() {
-                trigger =
-                    await_set_point(driver, &mut sleeper, &mut take, &mut freshest, spacing_ns)?;
+                trigger = await_set_point(driver, &mut sleeper, &mut take, spacing_ns)?;
             } else {
                 sleeper.drain()?;
-                take(&mut freshest)?;
+                take(driver)?;
             }
             if let Trigger::Shutdown = trigger {
                 continue;
-            }
-            if let Some(set_point) = freshest {
-                let mut increments = [0.0; MAX_JOINTS];
-                let used = (set_point.count as usize).min(joints);
-                increments[..used].copy_from_slice(&set_point.increments[..used]);
-                driver.submit(SetPoint {
-                    sequence: set_point.setpoint_sequence,
-                    session: set_point.session,
-                    session_start_ns: set_point.session_start_ns,
-                    capture_time_ns: set_point.stamp.capture_time_ns,
-                    increments,
-                });
-                submitted = Some((set_point.setpoint_sequence, set_point.stamp));
             }
         }
         let before = driver.states().latency.count;

@@ -261,7 +261,7 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
 
     // (b) and everywhere: the cycles' nominal times are never closer than the spacing (the
     // master sends SYNC after its cycle starts, so this bounds the SYNCs as well); the
-    // burst was merged, its freshest set point applied.
+    // burst was merged, its freshest set point applied (with the sum of its increments).
     for pair in received.windows(2) {
         let gap = pair[1].sample_time_ns - pair[0].sample_time_ns;
         assert!(gap >= spacing, "two cycles {gap} ns apart");
@@ -289,7 +289,7 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
         burst_cycles.len() < BURST as usize,
         "a burst is merged: {burst_cycles:?}"
     );
-    assert!(stats.superseded >= 1, "{stats}");
+    assert!(stats.merged >= 1, "{stats}");
 
     // (c) The first cycle without a set point runs one period plus the grace after the last
     // triggered one, then the timer runs every period; Fresh → Holding → Stopped.
@@ -346,10 +346,12 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
     }
     for joint in 0..joints.min(MAX_JOINTS) {
         assert!(final_states.velocity[joint] == 0.0);
+        // Every increment counts: the burst's are merged into one cycle, not dropped.
         let moved = final_states.commanded[joint] - initial_positions[joint];
+        let commanded = (STEADY + BURST) as f64 * INCREMENT_RAD;
         assert!(
-            moved > 0.0 && moved <= (STEADY + BURST) as f64 * INCREMENT_RAD + 1e-9,
-            "joint {joint} moved {moved}"
+            (moved - commanded).abs() < 1e-6,
+            "joint {joint} moved {moved}, {commanded} commanded"
         );
     }
     for amplifier in drives.amplifiers {

@@ -58,7 +58,7 @@ pub struct Losses {
     pub frames_skipped: u64,
     pub frames_without_features: u64,
     pub features_without_setpoint: u64,
-    /// Set points whose stamp no joint state ever reported as applied (superseded within one
+    /// Set points whose stamp no joint state ever reported as applied (merged into the next within one
     /// bus cycle by the next, or dropped).
     pub setpoints_not_applied: u64,
     /// Increase of the joint driver's `bus.missed_cycles` over the window.
@@ -83,7 +83,7 @@ impl Losses {
 }
 
 /// A frame whose set point never reached the bus, with what tells why: a set point
-/// published within one bus cycle of the previous frame's was superseded by the driver's
+/// published within one bus cycle of the previous frame's was merged into the next by the driver's
 /// burst merging (docs/joints.md, "Frame-synchronous cycle").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Unapplied {
@@ -431,7 +431,7 @@ mod tests {
                     publish_time_ns: 5 * PERIOD + MS,
                     ..FrameHeader::default()
                 }),
-                // A set point superseded before the bus cycle: never reported as applied.
+                // A set point merged into the next before the bus cycle: never reported as applied.
                 7 => {
                     full_cycle(&mut recorder, 7, 5);
                     recorder.frames.get_mut(&7).unwrap().can_write_ns = None;

@@ -15,7 +15,7 @@ use vservo_can::{CanError, CanTransport};
 use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::{Clock, ManualClock};
 use vservo_joints::config::JointsConfig;
-use vservo_joints::driver::{JointDriver, SetPoint, StreamState};
+use vservo_joints::driver::{JointDriver, SetPoint, StreamState, Submitted};
 use vservo_joints::master::{BringUpError, Fault, FaultReason, Master, MasterMode};
 use vservo_joints::sdo::{AbortCode, Address, SdoError};
 use vservo_joints::state::DriveState;
@@ -474,9 +474,9 @@ pub fn drives_stop_when_the_master_falls_silent<T: CanTransport + Send + 'static
     let _ = consumer_ms;
 }
 
-/// A stream of small increments, one per cycle and well within the limits, is applied in
-/// full: the command ends exactly at the start plus their sum (the goal integrates them; the
-/// limiter only shapes the motion towards it).
+/// A stream of small increments, one per cycle (every third pair merged before its cycle)
+/// and well within the limits, is applied in full: the command ends exactly at the start
+/// plus their sum (the goal integrates them; the limiter only shapes the motion towards it).
 pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'static>(
     config_name: &str,
     window_ms: u64,
@@ -501,15 +501,41 @@ pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'stati
         for joint in 0..n {
             increments[joint] = increment(joint);
         }
-        driver.submit(SetPoint {
+        let submitted = driver.submit(SetPoint {
             session: 0,
             session_start_ns: 0,
             sequence,
             capture_time_ns,
             increments,
         });
+        // Every third set point comes with the next before a cycle (a burst): merged,
+        // and its increments still count.
+        if sequence % 3 == 1 {
+            assert_eq!(submitted, Submitted::Pending);
+            continue;
+        }
+        let merged = sequence % 3 == 2;
+        assert_eq!(
+            submitted,
+            if merged {
+                Submitted::Merged
+            } else {
+                Submitted::Pending
+            }
+        );
         driver.cycle().unwrap();
     }
+    // The same sequence again is not followed.
+    assert_eq!(
+        driver.submit(SetPoint {
+            session: 0,
+            session_start_ns: 0,
+            sequence: set_points,
+            capture_time_ns,
+            increments: [1.0; MAX_JOINTS],
+        }),
+        Submitted::Ignored
+    );
     // Fewer cycles than the stale limit: the goal is still live while the command arrives.
     // The limiter brakes conservatively, so the command needs a few cycles to arrive;
     // all fewer than the stale limit, so the goal is still live.
