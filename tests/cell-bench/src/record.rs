@@ -58,8 +58,8 @@ pub struct Losses {
     pub frames_skipped: u64,
     pub frames_without_features: u64,
     pub features_without_setpoint: u64,
-    /// Set points whose stamp no joint state ever reported as applied (merged into the next within one
-    /// bus cycle by the next, or dropped).
+    /// Set points whose stamp no joint state ever reported as applied (merged into the next
+    /// one within one bus cycle, or dropped).
     pub setpoints_not_applied: u64,
     /// Increase of the joint driver's `bus.missed_cycles` over the window.
     pub driver_missed_cycles: u64,
@@ -83,8 +83,8 @@ impl Losses {
 }
 
 /// A frame whose set point never reached the bus, with what tells why: a set point
-/// published within one bus cycle of the previous frame's was merged into the next by the driver's
-/// burst merging (docs/joints.md, "Frame-synchronous cycle").
+/// published within one bus cycle of the previous frame's was merged with the next by the
+/// driver's burst merging (docs/joints.md, "Frame-synchronous cycle").
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Unapplied {
     pub sequence: u64,
