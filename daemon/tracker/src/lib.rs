@@ -44,6 +44,11 @@ pub struct WindowConfig {
     pub max_half_px: f64,
     /// Extra half size per coasted frame, px.
     pub coast_growth_px: f64,
+    /// Extra half size per pixel of image motion predicted for the frame (per axis): the arm
+    /// makes the commanded motion, but not always within the frame it was commanded for (the
+    /// drives' lag, a late bus cycle), so a hole may be up to a frame's motion off its
+    /// prediction either way.
+    pub motion_margin: f64,
 }
 
 impl Default for WindowConfig {
@@ -54,6 +59,7 @@ impl Default for WindowConfig {
             min_half_px: 6.0,
             max_half_px: 60.0,
             coast_growth_px: 6.0,
+            motion_margin: 1.0,
         }
     }
 }
@@ -377,6 +383,7 @@ impl Tracker {
         dt: f64,
         camera_motion: &Screw,
     ) -> Result<(), TrackerError> {
+        let previous_pose = self.ekf.pose();
         self.ekf.predict(dt, &(camera_motion / dt));
         let predictions = self.ekf.predicted_features();
         let predicted_pose = self.ekf.pose();
@@ -403,13 +410,23 @@ impl Tracker {
             let scale = reference.depth / prediction.depth;
             let wc = &self.config.window;
             let grow = wc.coast_growth_px * self.coasted as f64;
-            let half = |extent: f64, var: f64| {
-                (extent * scale + wc.sigma_scale * var.max(0.0).sqrt() + wc.margin_px + grow)
-                    .clamp(wc.min_half_px, wc.max_half_px)
+            let motion = image_motion(
+                &self.camera,
+                &self.points[j],
+                &previous_pose,
+                &predicted_pose,
+            );
+            let half = |extent: f64, var: f64, motion: f64| {
+                (extent * scale
+                    + wc.sigma_scale * var.max(0.0).sqrt()
+                    + wc.margin_px
+                    + grow
+                    + wc.motion_margin * motion.abs())
+                .clamp(wc.min_half_px, wc.max_half_px)
             };
             let (hx, hy) = (
-                half(reference.half_extent[0], cov[(0, 0)]),
-                half(reference.half_extent[1], cov[(1, 1)]),
+                half(reference.half_extent[0], cov[(0, 0)], motion.x),
+                half(reference.half_extent[1], cov[(1, 1)], motion.y),
             );
             let window = Window {
                 u_min: (centre.x - hx).floor().max(0.0) as u32,
@@ -593,6 +610,24 @@ impl Tracker {
             .pose;
         Some((assignment, pose))
     }
+}
+
+/// How far the image of the object point `point` moves when the object's pose in the camera
+/// goes from `from` to `to` (undistorted pixels; zero when it is behind the camera in either).
+fn image_motion(
+    camera: &Camera,
+    point: &Point3<f64>,
+    from: &Isometry3<f64>,
+    to: &Isometry3<f64>,
+) -> Vector2<f64> {
+    let (a, b) = (from * point, to * point);
+    if a.z <= 0.0 || b.z <= 0.0 {
+        return Vector2::zeros();
+    }
+    Vector2::new(
+        camera.fx() * (b.x / b.z - a.x / a.z),
+        camera.fy() * (b.y / b.z - a.y / a.z),
+    )
 }
 
 #[cfg(test)]

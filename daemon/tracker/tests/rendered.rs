@@ -153,6 +153,73 @@ fn tracking_holds_through_ten_pixels_per_frame() {
     assert_eq!(tracker.output().acquisitions, 1);
 }
 
+/// The camera moves 12 px per frame as commanded, but not always in the frame it was
+/// commanded for: every third increment reaches the arm one frame late (a late bus cycle),
+/// so that frame shows no motion and the next twice as much — a misprediction of a whole
+/// frame's motion either way. The windows widen with the commanded image motion, so the
+/// track holds; still, they stay small.
+#[test]
+fn tracking_holds_when_the_arm_moves_a_frame_late() {
+    let mut scene = Scene::new(7);
+    let mut tracker = tracker();
+    let mut truth_pose = pose([-7.0, 0.0, 30.0, 0.0, 0.0, 0.0]);
+    let fx = camera().fx();
+    let period = 0.01;
+    // 12 px/frame for the farthest hole (Z = 33 cm).
+    let screw = Screw::new(-12.0 * 33.0 / (fx * period), 0.0, 0.0, 0.0, 0.0, 0.04);
+    let mut commanded = Screw::zeros();
+    let mut late = 0;
+    let mut widest: u32 = 0;
+    // 24 frames: the object crosses about 300 px, staying in the image.
+    for k in 0..24 {
+        let (_, frame) = scene.render(&truth_pose, &[]);
+        let out = tracker.process(&frame, &commanded).unwrap();
+        assert!(
+            matches!(out.status, TrackStatus::Acquired | TrackStatus::Tracking),
+            "{k}: {:?} {:?}",
+            out.status,
+            out.features.map(|f| (f.rejection, f.window))
+        );
+        assert!(
+            out.features[..5].iter().all(|f| f.valid),
+            "{k}: {:?}",
+            out.features
+        );
+        // After the first tracked frame (acquisition leaves a wide covariance).
+        if k >= 3 {
+            widest = widest.max(
+                out.features[..5]
+                    .iter()
+                    .map(|f| f.window.width())
+                    .max()
+                    .unwrap(),
+            );
+        }
+        // From frame 2 on (locked and moving) the commanded increment of this period...
+        commanded = if k >= 1 {
+            screw * period
+        } else {
+            Screw::zeros()
+        };
+        // ...reaches the arm now, or (every third) together with the next one.
+        let applied = if k < 1 {
+            0
+        } else if k % 3 == 0 {
+            late += 1;
+            0
+        } else if k % 3 == 1 && k > 1 {
+            2
+        } else {
+            1
+        };
+        truth_pose = exp_twist(&screw, period * applied as f64).inverse() * truth_pose;
+    }
+    println!("{late} increments a frame late; widest window {widest} px");
+    assert!(late >= 7);
+    // A frame's motion on each side, not the clamp (2 × max_half_px + 1 = 121 px).
+    assert!(widest < 90, "{widest}");
+}
+
 /// The object itself speeds up to 10 px per frame over 0.4 s and keeps going, unknown to the tracker
 /// (no commanded screw): the EKF's rate states follow it.
 #[test]
