@@ -218,18 +218,20 @@ impl<T: CanTransport> JointDriver<T> {
         if !newer(self.last_sequence) || !newer(self.pending.map(|p| p.sequence)) {
             return Submitted::Ignored;
         }
-        match self.pending.replace(set_point) {
+        let mut set_point = set_point;
+        let submitted = match self.pending.take() {
             None => Submitted::Pending,
             Some(earlier) => {
-                let merged = self.pending.as_mut().expect("just set");
-                for (sum, earlier) in merged.increments.iter_mut().zip(earlier.increments) {
-                    // A non-finite increment is ignored, as when applied alone.
-                    let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
+                // A non-finite increment is ignored, as when applied alone.
+                let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
+                for (sum, earlier) in set_point.increments.iter_mut().zip(earlier.increments) {
                     *sum = finite(*sum) + finite(earlier);
                 }
                 Submitted::Merged
             }
-        }
+        };
+        self.pending = Some(set_point);
+        submitted
     }
 
     /// Whether a set point waits for the next cycle.
