@@ -258,11 +258,10 @@ impl ControllerConfig {
                 Err(invalid(key, "must be a positive number".into()))
             }
         };
-        if raw.service.namespace.is_empty() || raw.service.namespace.contains(char::is_whitespace) {
-            return Err(invalid(
-                "service.namespace",
-                "must be non-empty without spaces".into(),
-            ));
+        if let Some(problem) =
+            vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
+        {
+            return Err(invalid("service.namespace", problem));
         }
         if raw.service.node_name.is_empty() {
             return Err(invalid("service.node_name", "must not be empty".into()));

@@ -61,11 +61,7 @@ pub struct ProcessConfig {
 }
 
 fn check_namespace(namespace: &str) -> Result<(), String> {
-    if namespace.is_empty() || namespace.contains(char::is_whitespace) {
-        Err("must be non-empty without spaces".into())
-    } else {
-        Ok(())
-    }
+    vservo_runtime::config_file::namespace_problem(namespace).map_or(Ok(()), Err)
 }
 
 impl ProcessConfig {

@@ -41,6 +41,13 @@ impl ConfigFileError {
     }
 }
 
+/// What is wrong with an iceoryx2 service namespace (it prefixes every service name), if
+/// anything: it must be non-empty and without whitespace.
+pub fn namespace_problem(namespace: &str) -> Option<String> {
+    (namespace.is_empty() || namespace.contains(char::is_whitespace))
+        .then(|| "must be non-empty without spaces".to_owned())
+}
+
 /// Reads and parses `path` as `T`.
 pub fn read_toml<T: DeserializeOwned>(path: &Path) -> Result<T, ConfigFileError> {
     let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Read {

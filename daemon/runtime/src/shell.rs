@@ -1,8 +1,9 @@
 //! What every process binary does around its library loop: log through tracing (journald or
-//! stderr),
-//! and report a failure as one line.
+//! stderr), check a `--namespace` override, and end with its counters or one error line.
 
+use std::fmt::Display;
 use std::io::IsTerminal;
+use std::process::ExitCode;
 
 use tracing_subscriber::EnvFilter;
 use tracing_subscriber::layer::SubscriberExt;
@@ -39,4 +40,42 @@ pub fn error_chain(error: &dyn std::error::Error) -> String {
         source = cause.source();
     }
     text
+}
+
+/// A `--namespace` override: non-empty and without whitespace (it prefixes iceoryx2 service
+/// names).
+pub fn namespace_override(namespace: &str) -> Result<String, String> {
+    match crate::config_file::namespace_problem(namespace) {
+        Some(problem) => Err(format!("--namespace {namespace:?}: {problem}")),
+        None => Ok(namespace.to_owned()),
+    }
+}
+
+/// How every process ends, prefixed with its name: its counters on stdout and success, or
+/// its error on one stderr line and failure.
+pub fn exit_report<S: Display>(name: &str, result: Result<S, String>) -> ExitCode {
+    match result {
+        Ok(stats) => {
+            println!("{name}: {stats}");
+            ExitCode::SUCCESS
+        }
+        Err(error) => {
+            eprintln!("{name}: {error}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_namespace_override_is_non_empty_without_spaces() {
+        assert_eq!(namespace_override("cell-2").as_deref(), Ok("cell-2"));
+        for bad in ["", "a b", "tab\there"] {
+            let error = namespace_override(bad).unwrap_err();
+            assert!(error.starts_with("--namespace"), "{error}");
+        }
+    }
 }

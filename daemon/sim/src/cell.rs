@@ -168,12 +168,10 @@ impl CellConfig {
     pub fn parse(text: &str, path: &Path) -> Result<Self, CellError> {
         let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
         let invalid = |key: &str, problem: String| ConfigFileError::invalid(path, key, problem);
-        if raw.service.namespace.is_empty() || raw.service.namespace.contains(char::is_whitespace) {
-            return Err(invalid(
-                "service.namespace",
-                "must be non-empty without spaces".into(),
-            )
-            .into());
+        if let Some(problem) =
+            vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
+        {
+            return Err(invalid("service.namespace", problem).into());
         }
         if raw.service.node_name.is_empty() {
             return Err(invalid("service.node_name", "must not be empty".into()).into());

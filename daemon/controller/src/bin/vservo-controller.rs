@@ -10,7 +10,7 @@ use clap::Parser;
 use vservo_controller::ControllerConfig;
 use vservo_controller::process::run;
 use vservo_messages::Shutdown;
-use vservo_runtime::shell::{error_chain, init_logging};
+use vservo_runtime::shell::{error_chain, exit_report, init_logging, namespace_override};
 
 #[derive(Parser)]
 #[command(
@@ -26,32 +26,18 @@ struct Args {
     namespace: Option<String>,
 }
 
+/// Loads the configuration (with the namespace override), then runs until SIGTERM/SIGINT.
+fn start(args: &Args) -> Result<impl std::fmt::Display, String> {
+    let mut config = ControllerConfig::load(&args.config).map_err(|error| error_chain(&error))?;
+    if let Some(namespace) = &args.namespace {
+        config.namespace = namespace_override(namespace)?;
+    }
+    // Before anything else, so a signal during start-up is a clean shutdown too.
+    let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
+    run(&config, &shutdown).map_err(|error| error_chain(&error))
+}
+
 fn main() -> ExitCode {
     init_logging();
-    let args = Args::parse();
-    let result = ControllerConfig::load(&args.config)
-        .map_err(|error| error_chain(&error))
-        .and_then(|mut config| {
-            if let Some(namespace) = args.namespace {
-                if namespace.is_empty() || namespace.contains(char::is_whitespace) {
-                    return Err(format!(
-                        "--namespace {namespace:?}: must be non-empty without spaces"
-                    ));
-                }
-                config.namespace = namespace;
-            }
-            // Before anything else, so a signal during start-up is a clean shutdown too.
-            let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
-            run(&config, &shutdown).map_err(|error| error_chain(&error))
-        });
-    match result {
-        Ok(stats) => {
-            println!("vservo-controller: {stats}");
-            ExitCode::SUCCESS
-        }
-        Err(error) => {
-            eprintln!("vservo-controller: {error}");
-            ExitCode::FAILURE
-        }
-    }
+    exit_report("vservo-controller", start(&Args::parse()))
 }

@@ -11,7 +11,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use vservo_joints::process::{ProcessConfig, RunStats, run};
 use vservo_messages::Shutdown;
-use vservo_runtime::shell::{error_chain, init_logging};
+use vservo_runtime::shell::{error_chain, exit_report, init_logging};
 
 #[derive(Parser)]
 #[command(version, about = "Drive the joints over CANopen (vservo joint driver)")]
@@ -38,15 +38,5 @@ fn start(args: &Args) -> Result<RunStats, String> {
 
 fn main() -> ExitCode {
     init_logging();
-    let args = Args::parse();
-    match start(&args) {
-        Ok(stats) => {
-            println!("vservo-joints: {stats}");
-            ExitCode::SUCCESS
-        }
-        Err(error) => {
-            eprintln!("vservo-joints: {error}");
-            ExitCode::FAILURE
-        }
-    }
+    exit_report("vservo-joints", start(&Args::parse()))
 }

@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use vservo_messages::Shutdown;
-use vservo_runtime::shell::{error_chain, init_logging};
+use vservo_runtime::shell::{error_chain, exit_report, init_logging, namespace_override};
 use vservo_sim::cell::{CellConfig, run};
 
 #[derive(Parser)]
@@ -29,30 +29,21 @@ struct Args {
     interface: Option<String>,
 }
 
+/// Loads the configuration (with the overrides), then runs until SIGTERM/SIGINT.
+fn start(args: Args) -> Result<impl std::fmt::Display, String> {
+    // Before anything else, so a signal during start-up is a clean shutdown too.
+    let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
+    let mut config = CellConfig::load(&args.config).map_err(|error| error_chain(&error))?;
+    if let Some(namespace) = &args.namespace {
+        config.namespace = namespace_override(namespace)?;
+    }
+    if let Some(interface) = args.interface {
+        config.interface = interface;
+    }
+    run(&config, &shutdown).map_err(|error| error_chain(&error))
+}
+
 fn main() -> ExitCode {
     init_logging();
-    let args = Args::parse();
-    // Before anything else, so a signal during start-up is a clean shutdown too.
-    let result = Shutdown::install()
-        .map_err(|error| error_chain(&error))
-        .and_then(|shutdown| {
-            let mut config = CellConfig::load(&args.config).map_err(|error| error_chain(&error))?;
-            if let Some(namespace) = args.namespace {
-                config.namespace = namespace;
-            }
-            if let Some(interface) = args.interface {
-                config.interface = interface;
-            }
-            run(&config, &shutdown).map_err(|error| error_chain(&error))
-        });
-    match result {
-        Ok(stats) => {
-            println!("vservo-sim-cell: {stats}");
-            ExitCode::SUCCESS
-        }
-        Err(error) => {
-            eprintln!("vservo-sim-cell: {error}");
-            ExitCode::FAILURE
-        }
-    }
+    exit_report("vservo-sim-cell", start(Args::parse()))
 }

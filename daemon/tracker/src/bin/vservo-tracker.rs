@@ -8,7 +8,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use vservo_messages::Shutdown;
-use vservo_runtime::shell::{error_chain, init_logging};
+use vservo_runtime::shell::{error_chain, exit_report, init_logging, namespace_override};
 use vservo_tracker::process::{ProcessConfig, run};
 
 #[derive(Parser)]
@@ -25,32 +25,18 @@ struct Args {
     namespace: Option<String>,
 }
 
+/// Loads the configuration (with the namespace override), then runs until SIGTERM/SIGINT.
+fn start(args: &Args) -> Result<impl std::fmt::Display, String> {
+    let mut config = ProcessConfig::load(&args.config).map_err(|error| error_chain(&error))?;
+    if let Some(namespace) = &args.namespace {
+        config.namespace = namespace_override(namespace)?;
+    }
+    // Before anything else, so a signal during start-up is a clean shutdown too.
+    let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
+    run(&config, &shutdown).map_err(|error| error_chain(&error))
+}
+
 fn main() -> ExitCode {
     init_logging();
-    let args = Args::parse();
-    let result = ProcessConfig::load(&args.config)
-        .map_err(|error| error_chain(&error))
-        .and_then(|mut config| {
-            if let Some(namespace) = &args.namespace {
-                if namespace.is_empty() || namespace.contains(char::is_whitespace) {
-                    return Err(format!(
-                        "--namespace {namespace:?}: must be non-empty without spaces"
-                    ));
-                }
-                config.namespace.clone_from(namespace);
-            }
-            // Before anything else, so a signal during start-up is a clean shutdown too.
-            let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
-            run(&config, &shutdown).map_err(|error| error_chain(&error))
-        });
-    match result {
-        Ok(stats) => {
-            println!("vservo-tracker: {stats}");
-            ExitCode::SUCCESS
-        }
-        Err(error) => {
-            eprintln!("vservo-tracker: {error}");
-            ExitCode::FAILURE
-        }
-    }
+    exit_report("vservo-tracker", start(&Args::parse()))
 }
