@@ -415,6 +415,8 @@ fn measure(
     let window_end_ns = window_start_ns + window_ns;
     let pids = stack.pids();
     let cpu_before = cpu_snapshot(&pids)?;
+    let steal_before = cpu::read_steal().ok();
+    let mut steal_after = None;
     let cpu_started = Instant::now();
     eprintln!(
         "cell-bench [{label}]: servoing; recording {:.0} s (pids: {})",
@@ -431,6 +433,7 @@ fn measure(
         read_all(&mut recorder)?;
         if cpu_after.is_none() && monotonic_now_ns() >= window_end_ns {
             cpu_after = Some((cpu_snapshot(&pids)?, cpu_started.elapsed()));
+            steal_after = cpu::read_steal().ok();
         }
         if stack.has_ended() || stack.pids() != pids {
             finish_operator(operator)?;
@@ -449,6 +452,9 @@ fn measure(
         None => (cpu_snapshot(&pids)?, cpu_started.elapsed()),
     };
     let (before, bench_before) = cpu_before;
+    let stolen_ms = steal_before
+        .zip(steal_after.or_else(|| cpu::read_steal().ok()))
+        .map(|(b, a)| a.saturating_sub(b) as f64 * 1e3 / cpu::ticks_per_second() as f64);
     let mut cpu_use: Vec<ProcessCpu> = pids
         .iter()
         .zip(before.iter().zip(&after))
@@ -480,6 +486,7 @@ fn measure(
         retargets_accepted: log.accepted,
         retargets_refused: log.refused,
         final_state: log.final_state,
+        stolen_ms,
     })
 }
 

@@ -65,6 +65,31 @@ pub fn read_ticks(pid: Option<u32>) -> Result<CpuTicks, CpuError> {
     parse_stat(&text).map_err(|reason| CpuError::Format { path, reason })
 }
 
+/// Steal time (field 8 of the `cpu` line of `/proc/stat`, clock ticks summed over the CPUs):
+/// time the hypervisor ran something else while this VM's vCPUs wanted to run. It stalls
+/// every process of the cell at once, whatever its scheduling.
+pub fn parse_steal(proc_stat: &str) -> Result<u64, &'static str> {
+    let line = proc_stat
+        .lines()
+        .find(|line| line.starts_with("cpu "))
+        .ok_or("no `cpu` line")?;
+    line.split_ascii_whitespace()
+        .nth(8)
+        .ok_or("fewer than 8 values on the `cpu` line")?
+        .parse()
+        .map_err(|_| "steal is not a number")
+}
+
+/// The machine's steal time so far, clock ticks.
+pub fn read_steal() -> Result<u64, CpuError> {
+    let path = PathBuf::from("/proc/stat");
+    let text = std::fs::read_to_string(&path).map_err(|source| CpuError::Read {
+        path: path.clone(),
+        source,
+    })?;
+    parse_steal(&text).map_err(|reason| CpuError::Format { path, reason })
+}
+
 /// How many threads of `pid` run under SCHED_FIFO (the real-time configuration's check that
 /// `[realtime] priority` was applied and not refused).
 pub fn fifo_threads(pid: u32) -> usize {
@@ -99,6 +124,15 @@ pub fn percent_of_one_core(before: CpuTicks, after: CpuTicks, elapsed: Duration)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn steal_is_the_eighth_value_of_the_cpu_line() {
+        let stat =
+            "cpu  731 2 254 546801 40 0 12 11645 0 0\ncpu0 300 1 100 270000 20 0 6 5800 0 0\n";
+        assert_eq!(parse_steal(stat), Ok(11645));
+        assert!(parse_steal("intr 1 2 3\n").is_err());
+        assert!(parse_steal("cpu  1 2 3\n").is_err());
+    }
 
     #[test]
     fn a_command_name_with_spaces_and_parentheses_does_not_shift_the_fields() {

@@ -30,6 +30,9 @@ pub struct RunReport {
     pub retargets_refused: u32,
     /// The controller's state at the end, and the reason of its last transition.
     pub final_state: String,
+    /// CPU time the hypervisor stole from this VM over the window (all CPUs), ms; `None`
+    /// where `/proc/stat` has no steal figure.
+    pub stolen_ms: Option<f64>,
 }
 
 impl RunReport {
@@ -155,6 +158,13 @@ pub fn markdown(run: &RunReport) -> String {
         );
     }
     let _ = writeln!(out, "| **all** | **{:.1}** | |\n", run.total_cpu_percent());
+    if let Some(stolen) = run.stolen_ms {
+        let _ = writeln!(
+            out,
+            "The hypervisor stole {stolen:.0} ms of CPU from this VM over the window \
+             (steal time, `/proc/stat`): stalls of every process at once.\n"
+        );
+    }
     let _ = writeln!(
         out,
         "Targets: end-to-end p99 ≤ 1 ms {} (p99 {} ms); no missed cycle in {} {} ({} missed). \
@@ -279,6 +289,7 @@ mod tests {
             retargets_accepted: 1,
             retargets_refused: 0,
             final_state: "servoing".into(),
+            stolen_ms: Some(170.0),
         }
     }
 
@@ -287,6 +298,7 @@ mod tests {
         let fast = run("fast", 900_000);
         assert!(fast.latency_target_met() && fast.cycle_target_met());
         let text = markdown(&fast);
+        assert!(text.contains("stole 170 ms"), "{text}");
         assert!(
             text.contains("end-to-end p99 ≤ 1 ms **met** (p99 0.900 ms)"),
             "{text}"
