@@ -18,7 +18,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use vservo_closed_loop_tests::analysis::{Approach, CONVERGED, approach};
+use vservo_closed_loop_tests::analysis::{Approach, CONVERGED, approach, speed, stop_figures};
 use vservo_closed_loop_tests::scenarios::{self, Settled};
 use vservo_closed_loop_tests::{Cell, CellBus, CellSetup, Record};
 use vservo_hil_tests::candump_log::{self, CandumpLog, LoggedFrame};
@@ -45,7 +45,12 @@ const CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
 const SERVO_MARKER: u16 = 0x7ec;
 const SERVO_END_MARKER: u16 = 0x7eb;
 const RETARGET_MARKER: u16 = 0x7ed;
-const MARKERS: [u16; 3] = [SERVO_MARKER, SERVO_END_MARKER, RETARGET_MARKER];
+/// Sent just before `stop` in the stop scenario.
+const STOP_MARKER: u16 = 0x7ea;
+const MARKERS: [u16; 4] = [SERVO_MARKER, SERVO_END_MARKER, RETARGET_MARKER, STOP_MARKER];
+/// One drive count (100 000 counts/rad): the resolution of the truth's joints and of the
+/// RPDO targets.
+const COUNT: f64 = 1e-5;
 /// The last RPDO target of each drive is the joint the arm settled at, within this (rad). At
 /// rest the drives' lag leaves nothing between target and actual but rounding; in slow motion
 /// (the guest, gains ÷ 10) the law is still closing its last fraction of a millimetre at the
@@ -479,6 +484,118 @@ fn a_retarget_mid_run_converges_on_vcan_with_candump() {
         "after the retarget",
         &log.targets(&joints, cycle),
         &run.settled,
+    );
+}
+
+/// `stop` while the arm moves fast, judged by cycles and events, not wall time: the
+/// controller ends idle; no joint reverses (ground truth); the ramp takes no more set points
+/// than the acceleration limit needs from the speed at the stop; the arm comes to rest and
+/// stays there; and on the bus the RPDO targets from the stop marker on run to where they
+/// end without passing it (no overshoot, no jump back).
+#[test]
+fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
+    let started = Instant::now();
+    let period_s = 1.0 / RATE_HZ;
+    let Some(((record, since, sent_ns, accepted_ns, accelerations), log, joints)) =
+        on_vcan("vcan-stop", |cell, candump| {
+            let accelerations = cell.files().controller_max_acceleration().unwrap();
+            let since = Instant::now();
+            cell.ctl_until_accepted(&["start", "--law", "pbvs"], CONVERGE_TIMEOUT)
+                .unwrap();
+            // Fast: 0.1 rad/s at the shipped rate, slowed down like the whole motion.
+            cell.wait_for_motion(since, 0.1 / cell.files().time_scale, CONVERGE_TIMEOUT)
+                .unwrap();
+            candump.mark(STOP_MARKER).unwrap();
+            let sent_ns = vservo_messages::monotonic_now_ns();
+            cell.ctl(&["stop"]).unwrap();
+            // Accepted: the controller's ramp has begun by now.
+            let accepted_ns = vservo_messages::monotonic_now_ns();
+            let deadline = Instant::now() + CONVERGE_TIMEOUT;
+            while cell.controller_state().unwrap() != "idle" {
+                assert!(Instant::now() < deadline, "the stop never ended in idle");
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            // Two seconds of cell time at rest.
+            cell.wait_cycles((2.0 * RATE_HZ) as usize, CONVERGE_TIMEOUT)
+                .unwrap();
+            let record = cell.record().unwrap().clone();
+            (record, since, sent_ns, accepted_ns, accelerations)
+        })
+    else {
+        return;
+    };
+    check_driver_states(&record, since);
+    print_pace("stop", &record, since, period_s, &log);
+    // Two counts per period is what a joint at rest jitters by.
+    let noise = 2.0 * COUNT / period_s;
+    let figures = stop_figures(record.truths_since(since), sent_ns, noise).unwrap();
+    // The ramp: from the largest increment of the set points around the stop (the arm may
+    // still accelerate until the controller has the command), each joint decelerates at its
+    // limit, so the ramp has at most max |v_i|/(a_i·T) + 1 steps; counted in set points, so
+    // a stall of the guest does not stretch it.
+    let setpoints = record.setpoints_since(since);
+    let period_ns = (period_s * 1e9) as u64;
+    let mut commanded = [0.0_f64; 6];
+    for set_point in setpoints
+        .iter()
+        .filter(|s| s.publish_time_ns + period_ns >= sent_ns && s.publish_time_ns <= accepted_ns)
+    {
+        for (v, d) in commanded.iter_mut().zip(&set_point.increments) {
+            *v = v.max(d.abs() / period_s);
+        }
+    }
+    let ramp_bound = commanded
+        .iter()
+        .zip(&accelerations)
+        .map(|(v, a)| (v / (a * period_s)).ceil())
+        .fold(0.0, f64::max) as usize
+        + 1;
+    let ramp_steps = setpoints
+        .iter()
+        .filter(|s| s.publish_time_ns > accepted_ns && s.increments.iter().any(|d| *d != 0.0))
+        .count();
+    // On the bus: from the first cycle closed after the marker to the end of the log.
+    let marker = candump_log::marker(&log.frames, STOP_MARKER).expect("the stop marker");
+    let cycle = log.syncs[1..].partition_point(|&sync| sync < marker);
+    let targets = log.targets(&joints, cycle);
+    let rest = targets.last().expect("RPDO targets after the stop").clone();
+    let on_bus = approach(targets.iter().map(Vec::as_slice), &rest).unwrap();
+    println!(
+        "stop on vcan0 at {RATE_HZ} Hz: commanded up to {:.4} rad/s, actual {:.4} rad/s \
+         (fastest joint); ramp {ramp_steps} set points (bound {ramp_bound}); at rest {:.1} s \
+         of cell time after the command, observed {:.1} s; largest reversal {:.2e} rad/s \
+         (noise {noise:.1e}); RPDO targets {:.4} rad from where they end at the marker, \
+         largest move back {:.1e} rad over {} cycles; the test took {:.0} s",
+        commanded.iter().fold(0.0, |m: f64, v| m.max(*v)),
+        speed(&figures.initial),
+        figures.at_rest_after.map_or(f64::NAN, |d| d.as_secs_f64()),
+        figures.observed.as_secs_f64(),
+        figures.largest_reversal,
+        on_bus.start,
+        on_bus.largest_retreat,
+        targets.len(),
+        started.elapsed().as_secs_f64()
+    );
+    assert!(
+        ramp_steps <= ramp_bound,
+        "the ramp took {ramp_steps} set points, more than {ramp_bound}"
+    );
+    assert!(
+        figures.largest_reversal <= noise,
+        "overshoot: a joint reversed at {:.2e} rad/s",
+        figures.largest_reversal
+    );
+    assert!(
+        figures.at_rest_after.is_some(),
+        "the arm was still moving at the end: {figures:?}"
+    );
+    assert!(
+        on_bus.start > 10.0 * COUNT,
+        "the arm hardly moved after the stop marker: {on_bus:?}"
+    );
+    assert!(
+        on_bus.largest_retreat <= 2.0 * COUNT,
+        "the RPDO targets passed where they end and came back: {on_bus:?}"
     );
 }
 
