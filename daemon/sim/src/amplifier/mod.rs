@@ -192,7 +192,8 @@ impl<T: CanTransport> Amplifier<T> {
             Cob::Sync if self.nmt == NmtState::Operational => {
                 // Like a drive's own control cycle: faults raised since the last SYNC show
                 // in this SYNC's TPDO, even when frames keep the poll loop from its tick.
-                self.tick()?;
+                // (The heartbeat consumer still judges only in the tick, after the queue.)
+                self.raise_injected_faults()?;
                 self.sync()?
             }
             Cob::Rpdo1(n) if n == node && self.nmt == NmtState::Operational => {
@@ -424,9 +425,9 @@ impl<T: CanTransport> Amplifier<T> {
         self.send(&nmt::heartbeat_frame(self.node(), self.nmt))
     }
 
-    /// Time-driven duties: injected faults, heartbeat producer and consumer.
-    fn tick(&mut self) -> Result<(), CanError> {
-        let now = self.clock.now_ns();
+    /// Raises what the test injected since the last call (an emergency once, the fault bit)
+    /// and returns the injection as it stands.
+    fn raise_injected_faults(&mut self) -> Result<Injection, CanError> {
         let injection = {
             let mut injection = lock(&self.injection);
             let snapshot = injection.clone();
@@ -444,6 +445,13 @@ impl<T: CanTransport> Amplifier<T> {
         if injection.trip_fault {
             self.fault(None)?;
         }
+        Ok(injection)
+    }
+
+    /// Time-driven duties: injected faults, heartbeat producer and consumer.
+    fn tick(&mut self) -> Result<(), CanError> {
+        let now = self.clock.now_ns();
+        let injection = self.raise_injected_faults()?;
         let consumer_ns = u64::from(self.od.consumer & 0xffff) * 1_000_000;
         if let Some(heard) = self.master_heard_ns
             && consumer_ns > 0
