@@ -7,7 +7,7 @@ use std::time::Duration;
 use nalgebra::{Isometry3, SVector};
 use vservo_messages::MAX_JOINTS;
 
-use crate::TruthSample;
+use crate::{SetpointSample, TruthSample};
 
 /// W = (X, Y, Z, φ, α, ψ) (cm, rad) as the object-in-camera transform.
 pub fn pose(w: &[f64; 6]) -> Isometry3<f64> {
@@ -93,6 +93,32 @@ pub fn joint_velocities(truths: &[TruthSample]) -> Vec<(u64, [f64; MAX_JOINTS])>
             })
         })
         .collect()
+}
+
+/// One drive count of the shipped joints files (100 000 counts/rad): the resolution of the
+/// truth's joints and of the RPDO targets.
+pub const DRIVE_COUNT_RAD: f64 = 1e-5;
+
+/// Per joint, the largest speed (rad/s: increment ÷ `period_s`) the set points published from
+/// one period before `from_ns` to `to_ns` command — the speed a stop ramps down from, as the
+/// arm may still accelerate until the controller has the command.
+pub fn commanded_speeds(
+    setpoints: &[SetpointSample],
+    from_ns: u64,
+    to_ns: u64,
+    period_s: f64,
+) -> [f64; MAX_JOINTS] {
+    let period_ns = (period_s * 1e9) as u64;
+    let mut speeds = [0.0_f64; MAX_JOINTS];
+    for set_point in setpoints
+        .iter()
+        .filter(|s| s.publish_time_ns + period_ns >= from_ns && s.publish_time_ns <= to_ns)
+    {
+        for (v, d) in speeds.iter_mut().zip(&set_point.increments) {
+            *v = v.max(d.abs() / period_s);
+        }
+    }
+    speeds
 }
 
 /// The largest joint speed (rad/s) of a velocity sample.
@@ -226,6 +252,31 @@ pub fn approach<'a>(path: impl IntoIterator<Item = &'a [f64]>, goal: &[f64]) -> 
 mod tests {
     use super::*;
     use std::time::Instant;
+
+    #[test]
+    fn commanded_speeds_take_the_set_points_from_a_period_before_the_window() {
+        let set_point = |publish_time_ns: u64, increment: f64| {
+            let mut increments = [0.0; MAX_JOINTS];
+            increments[1] = increment;
+            SetpointSample {
+                received: Instant::now(),
+                sequence: 0,
+                frame_sequence: 0,
+                publish_time_ns,
+                increments,
+            }
+        };
+        // Period 10 ms, window 100..120 ms: the set point at 90 ms counts, 80 and 130 do not.
+        let setpoints = [
+            set_point(80_000_000, 0.009),
+            set_point(90_000_000, -0.002),
+            set_point(110_000_000, 0.001),
+            set_point(130_000_000, 0.005),
+        ];
+        let speeds = commanded_speeds(&setpoints, 100_000_000, 120_000_000, 0.01);
+        assert!((speeds[1] - 0.2).abs() < 1e-12, "{speeds:?}");
+        assert_eq!(speeds[0], 0.0);
+    }
 
     fn truth(ns: u64, z: f64, q0: f64) -> TruthSample {
         let mut joints = [0.0; MAX_JOINTS];

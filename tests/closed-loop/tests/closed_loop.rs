@@ -9,7 +9,8 @@
 use std::time::{Duration, Instant};
 
 use vservo_closed_loop_tests::analysis::{
-    CONVERGED, largest_displacement, largest_step_ratio, retreat_cm, speed, stop_figures,
+    CONVERGED, DRIVE_COUNT_RAD as COUNT, commanded_speeds, largest_displacement,
+    largest_step_ratio, retreat_cm, speed, stop_figures,
 };
 use vservo_closed_loop_tests::{Cell, CellSetup, monotonic_ns, scenarios};
 use vservo_messages::JointStreamState;
@@ -18,8 +19,6 @@ use vservo_messages::JointStreamState;
 const START: [f64; 6] = [0.0, 0.0, 30.0, 0.0, 0.0, 0.0];
 /// Time-out for a convergence (the laws settle in a few seconds at gain 5).
 const CONVERGE_TIMEOUT: Duration = Duration::from_secs(40);
-/// One drive count (100 000 counts/rad): the resolution of the truth's joint positions.
-const COUNT: f64 = 1e-5;
 /// Velocity noise of the truth's joints (rad/s): two counts per 10 ms period.
 const VELOCITY_NOISE: f64 = 2.0 * COUNT / 0.01;
 
@@ -120,15 +119,7 @@ fn stop_brings_the_arm_to_rest_without_overshoot() {
     let cycle_s = 0.01;
     let lag_s = 0.02;
     let setpoints = record.setpoints_since(since);
-    let mut commanded = [0.0_f64; 6];
-    for set_point in setpoints
-        .iter()
-        .filter(|s| s.publish_time_ns + 10_000_000 >= sent_ns && s.publish_time_ns <= accepted_ns)
-    {
-        for (v, d) in commanded.iter_mut().zip(&set_point.increments) {
-            *v = v.max(d.abs() / cycle_s);
-        }
-    }
+    let commanded = commanded_speeds(setpoints, sent_ns, accepted_ns, cycle_s);
     let ramp_bound_s = commanded
         .iter()
         .zip(&accelerations)

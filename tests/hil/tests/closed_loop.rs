@@ -18,7 +18,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use vservo_closed_loop_tests::analysis::{Approach, CONVERGED, approach, speed, stop_figures};
+use vservo_closed_loop_tests::analysis::{
+    Approach, CONVERGED, DRIVE_COUNT_RAD as COUNT, approach, commanded_speeds, speed, stop_figures,
+};
 use vservo_closed_loop_tests::scenarios::{self, Settled};
 use vservo_closed_loop_tests::{Cell, CellBus, CellSetup, Record};
 use vservo_hil_tests::candump_log::{self, CandumpLog, LoggedFrame};
@@ -48,9 +50,7 @@ const RETARGET_MARKER: u16 = 0x7ed;
 /// Sent just before `stop` in the stop scenario.
 const STOP_MARKER: u16 = 0x7ea;
 const MARKERS: [u16; 4] = [SERVO_MARKER, SERVO_END_MARKER, RETARGET_MARKER, STOP_MARKER];
-/// One drive count (100 000 counts/rad): the resolution of the truth's joints and of the
-/// RPDO targets.
-const COUNT: f64 = 1e-5;
+
 /// The last RPDO target of each drive is the joint the arm settled at, within this (rad). At
 /// rest the drives' lag leaves nothing between target and actual but rounding; in slow motion
 /// (the guest, gains ÷ 10) the law is still closing its last fraction of a millimetre at the
@@ -534,16 +534,7 @@ fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
     // limit, so the ramp has at most max |v_i|/(a_i·T) + 1 steps; counted in set points, so
     // a stall of the guest does not stretch it.
     let setpoints = record.setpoints_since(since);
-    let period_ns = (period_s * 1e9) as u64;
-    let mut commanded = [0.0_f64; 6];
-    for set_point in setpoints
-        .iter()
-        .filter(|s| s.publish_time_ns + period_ns >= sent_ns && s.publish_time_ns <= accepted_ns)
-    {
-        for (v, d) in commanded.iter_mut().zip(&set_point.increments) {
-            *v = v.max(d.abs() / period_s);
-        }
-    }
+    let commanded = commanded_speeds(setpoints, sent_ns, accepted_ns, period_s);
     let ramp_bound = commanded
         .iter()
         .zip(&accelerations)
