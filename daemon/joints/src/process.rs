@@ -5,7 +5,8 @@
 //! comes by the last SYNC + cycle + `stream.fallback_grace_us`, and in every other state, the
 //! cycle runs on its absolute-deadline timer, draining the subscriber without blocking. The
 //! set points that arrive before one cycle are merged (increments summed). Every cycle
-//! publishes a [`JointState`]. Stale streams are the driver's business; on SIGTERM/SIGINT the joints come to a controlled stop first.
+//! publishes a [`JointState`]. Stale streams are the driver's business; on SIGTERM/SIGINT
+//! the joints come to a controlled stop first.
 //! The configuration is [`ProcessConfig`] (`config/joints.toml`).
 
 use std::path::PathBuf;

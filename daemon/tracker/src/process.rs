@@ -625,9 +625,9 @@ impl TrackerProcess {
             }
             TrackingState::Coasting | TrackingState::Lost => {
                 let rejections: [Option<Rejection>; vservo_math::MAX_FEATURES] =
-                    std::array::from_fn(|j| features.get(j).and_then(|f| f.rejection));
+                    std::array::from_fn(|j| output.features[j].rejection);
                 let window_px: [u32; vservo_math::MAX_FEATURES] =
-                    std::array::from_fn(|j| features.get(j).map_or(0, |f| f.window.width()));
+                    std::array::from_fn(|j| output.features[j].window.width());
                 tracing::warn!(
                     sequence = output.sequence,
                     ?from,
