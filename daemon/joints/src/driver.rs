@@ -106,6 +106,8 @@ pub struct JointStates {
     pub stream: StreamState,
     pub fault: Option<Fault>,
     pub last_sequence: Option<u64>,
+    /// The cycle that applied the last set point.
+    pub applied_cycle: Option<u64>,
     pub bus: BusStats,
     pub latency: LatencyStats,
 }
@@ -124,6 +126,7 @@ pub struct JointDriver<T: CanTransport> {
     goal: [f64; MAX_JOINTS],
     stream: StreamState,
     cycles_since_set_point: u64,
+    applied_cycle: Option<u64>,
     latency: LatencyStats,
     states: JointStates,
 }
@@ -145,6 +148,7 @@ impl<T: CanTransport> JointDriver<T> {
             stream: StreamState::Waiting,
             fault: master.fault(),
             last_sequence: None,
+            applied_cycle: None,
             bus: master.stats(),
             latency: LatencyStats::default(),
         };
@@ -158,6 +162,7 @@ impl<T: CanTransport> JointDriver<T> {
             goal: [0.0; MAX_JOINTS],
             stream: StreamState::Waiting,
             cycles_since_set_point: 0,
+            applied_cycle: None,
             latency: LatencyStats::default(),
             states,
         };
@@ -336,6 +341,7 @@ impl<T: CanTransport> JointDriver<T> {
         if let Some(capture_ns) = applied {
             self.latency
                 .record(report.write_ns.saturating_sub(capture_ns));
+            self.applied_cycle = Some(report.cycle);
         }
         self.refresh_states(Some(report));
         Ok(&self.states)
@@ -361,6 +367,7 @@ impl<T: CanTransport> JointDriver<T> {
         states.stream = self.stream;
         states.fault = master.fault();
         states.last_sequence = self.last_sequence;
+        states.applied_cycle = self.applied_cycle;
         states.bus = master.stats();
         states.latency = self.latency;
     }

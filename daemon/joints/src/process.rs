@@ -157,6 +157,8 @@ fn joint_state(states: &JointStates, applied: Stamp, latency: &LatencyWindow) ->
         } else {
             0
         },
+        cycle: states.cycle,
+        applied_cycle: states.applied_cycle.unwrap_or(0),
         count: states.joints as u32,
         stream_state: stream_code(states.stream),
         bus: BusStatistics {

@@ -254,6 +254,11 @@ pub struct JointState {
     /// When the last set point was written to the bus (CLOCK_MONOTONIC, ns): capture → CAN
     /// write is `write_time_ns - applied.capture_time_ns`.
     pub write_time_ns: u64,
+    /// The bus cycle these states belong to (counted from 1 when the driver starts).
+    pub cycle: u64,
+    /// The bus cycle that wrote the last set point (0 before the first): the stream's stale
+    /// and stop cycles count from it.
+    pub applied_cycle: u64,
     pub count: u32,
     /// [`JointStreamState`] code: how the joint driver treats the set-point stream.
     pub stream_state: u32,

@@ -1,13 +1,14 @@
 //! Figures from the recorded ground truth: pose error to a goal, settle time, joint
 //! velocities from successive truth joint positions, overshoot after a stop, the largest
-//! joint step relative to the velocity limit.
+//! joint step relative to the velocity limit; and from the joint states, how the joint
+//! driver supervised a set-point stream that ended.
 
 use std::time::Duration;
 
 use nalgebra::{Isometry3, SVector};
-use vservo_messages::MAX_JOINTS;
+use vservo_messages::{JointStreamState, MAX_JOINTS};
 
-use crate::{SetpointSample, TruthSample};
+use crate::{SetpointSample, StateSample, TruthSample};
 
 /// W = (X, Y, Z, φ, α, ψ) (cm, rad) as the object-in-camera transform.
 pub fn pose(w: &[f64; 6]) -> Isometry3<f64> {
@@ -248,6 +249,68 @@ pub fn approach<'a>(path: impl IntoIterator<Item = &'a [f64]>, goal: &[f64]) -> 
     Some(figures)
 }
 
+/// How the joint driver treated a set-point stream that ended, in its own bus cycles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamEnd {
+    /// The cycle that wrote the last set point.
+    pub applied_cycle: u64,
+    /// The first cycle seen Holding and the first seen Stopped.
+    pub holding_cycle: u64,
+    pub stopped_cycle: u64,
+    /// States of the stream's end checked (those counting from `applied_cycle`).
+    pub states: usize,
+}
+
+/// Checks the end of a set-point stream against the joint driver's supervision, exactly and
+/// by cycles: counted from the cycle that wrote the last set point, every state is Fresh
+/// for `stale_cycles` cycles, then Holding until `stop_cycles`, then Stopped. `states` are
+/// those from before the stream ended until before anything resumes it; the stream's end
+/// is the first Holding state. A state lost by the subscriber is no error (each one names
+/// its own cycle and the cycle it counts from), but one Holding and one Stopped must be seen.
+pub fn stream_end(
+    states: &[StateSample],
+    stale_cycles: u64,
+    stop_cycles: u64,
+) -> Result<StreamEnd, String> {
+    let first_holding = states
+        .iter()
+        .find(|s| s.stream == Some(JointStreamState::Holding))
+        .ok_or("never Holding")?;
+    let applied_cycle = first_holding.applied_cycle;
+    if applied_cycle == 0 {
+        return Err(format!("Holding before any set point: {first_holding:?}"));
+    }
+    let mut checked = 0;
+    let mut stopped_cycle = None;
+    for state in states.iter().filter(|s| s.applied_cycle == applied_cycle) {
+        let age = state.cycle.saturating_sub(applied_cycle);
+        let expected = if age < stale_cycles {
+            JointStreamState::Fresh
+        } else if age < stop_cycles {
+            JointStreamState::Holding
+        } else {
+            JointStreamState::Stopped
+        };
+        if state.stream != Some(expected) {
+            return Err(format!(
+                "{age} cycles after the last set point (cycle {applied_cycle}): {:?}, expected \
+                 {expected:?} (stale after {stale_cycles}, stopped after {stop_cycles})",
+                state.stream
+            ));
+        }
+        if expected == JointStreamState::Stopped && stopped_cycle.is_none() {
+            stopped_cycle = Some(state.cycle);
+        }
+        checked += 1;
+    }
+    Ok(StreamEnd {
+        applied_cycle,
+        holding_cycle: first_holding.cycle,
+        stopped_cycle: stopped_cycle.ok_or("never Stopped")?,
+        states: checked,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -337,5 +400,70 @@ mod tests {
         let back = [[0.0, 0.0], [0.8, 0.0], [0.5, 0.0], [1.0, 0.0]];
         let figures = approach(back.iter().map(|q| &q[..]), &goal).unwrap();
         assert!((figures.largest_retreat - 0.3).abs() < 1e-12);
+    }
+
+    fn state(cycle: u64, applied_cycle: u64, stream: JointStreamState) -> StateSample {
+        StateSample {
+            received: Instant::now(),
+            sample_time_ns: cycle * 10_000_000,
+            cycle,
+            applied_cycle,
+            stream: Some(stream),
+            positions: [0.0; MAX_JOINTS],
+            missed_cycles: 0,
+            fault_bits: 0,
+        }
+    }
+
+    /// Set points up to cycle 10, stale after 3 cycles, stopped after 8: the states of
+    /// cycles 5..=25 as the driver publishes them.
+    fn ended_stream() -> Vec<StateSample> {
+        use JointStreamState::{Fresh, Holding, Stopped};
+        (5..=25)
+            .map(|cycle| match cycle {
+                ..=10 => state(cycle, cycle, Fresh),
+                11..=12 => state(cycle, 10, Fresh),
+                13..=17 => state(cycle, 10, Holding),
+                _ => state(cycle, 10, Stopped),
+            })
+            .collect()
+    }
+
+    #[test]
+    fn stream_end_counts_the_cycles_from_the_last_set_point() {
+        let end = stream_end(&ended_stream(), 3, 8).unwrap();
+        assert_eq!(
+            end,
+            StreamEnd {
+                applied_cycle: 10,
+                holding_cycle: 13,
+                stopped_cycle: 18,
+                states: 16,
+            }
+        );
+        // States lost by the subscriber (the last set point's own, the first Holding) change
+        // nothing but the first cycles seen.
+        let mut lossy = ended_stream();
+        lossy.retain(|s| s.cycle != 10 && s.cycle != 13);
+        let end = stream_end(&lossy, 3, 8).unwrap();
+        assert_eq!((end.holding_cycle, end.stopped_cycle), (14, 18));
+    }
+
+    #[test]
+    fn stream_end_finds_a_transition_a_cycle_off() {
+        // Holding one cycle early, Stopped one cycle late.
+        let mut early = ended_stream();
+        early[7].stream = Some(JointStreamState::Holding);
+        let error = stream_end(&early, 3, 8).unwrap_err();
+        assert!(error.starts_with("2 cycles after"), "{error}");
+        let mut late = ended_stream();
+        late[13].stream = Some(JointStreamState::Holding);
+        let error = stream_end(&late, 3, 8).unwrap_err();
+        assert!(error.starts_with("8 cycles after"), "{error}");
+        let never_stopped: Vec<_> = ended_stream().into_iter().take(12).collect();
+        assert_eq!(
+            stream_end(&never_stopped, 3, 8).unwrap_err(),
+            "never Stopped"
+        );
     }
 }

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use crate::{HarnessError, workspace_root};
+use vservo_joints::config::JointsConfig;
 
 /// The CAN bus between the joint driver and the cell's simulated amplifiers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -54,18 +55,6 @@ impl<'a> CellSetup<'a> {
             bin_dir: None,
         }
     }
-}
-
-/// The joint driver's per-joint limits and cycle (from the copied joints file).
-#[derive(Debug, Clone, PartialEq)]
-pub struct JointLimits {
-    pub cycle_s: f64,
-    pub max_velocity: Vec<f64>,
-    /// `[stream] stale_cycles`, `stop_after_ms`.
-    pub stale_cycles: u32,
-    pub stop_after_ms: f64,
-    /// `[timeouts] tpdo_window_ms`: how long after a SYNC the states are sampled at most.
-    pub tpdo_window_ms: f64,
 }
 
 /// The written files; dropping it removes the directory.
@@ -263,7 +252,10 @@ impl CellFiles {
     ///   stream (`stale_cycles`, `stop_after_ms`), the controller's `stale_periods`, the
     ///   camera's and tracker's `stall_timeout_ms`; the TPDO window becomes half a cycle (a
     ///   slow machine's drives answer late), and the launcher's readiness and stop time-outs
-    ///   at least 60 s and 20 s.
+    ///   at least 60 s and 20 s. A restarted process comes back after the joint driver has
+    ///   stopped the stream its death ended, as shipped (a 1 s restart back-off against a
+    ///   stream stopped 250 ms after its last set point): the launcher's `restart_backoff_s`
+    ///   is at least the controller's stale time plus the stream's stale and stop time plus S.
     pub fn write(setup: &CellSetup) -> Result<Self, HarnessError> {
         let unique = format!("clt-{}-{}", std::process::id(), setup.name);
         let dir = std::env::temp_dir().join(format!("vservo-closed-loop-{unique}"));
@@ -421,6 +413,14 @@ impl CellFiles {
                 "stall_timeout_ms",
                 at_least(stall_ms),
             )?;
+            // How long after a process dies the joint driver has stopped the stream at the
+            // latest: the controller's stale time (a dead tracker), then the driver's stale
+            // and stop time, and a stall on top.
+            let stream_stopped_ms = number_at(&controller, "loop", "stale_periods").unwrap_or(0.0)
+                * period_ms
+                + number_at(&joints, "stream", "stale_cycles").unwrap_or(0.0) * cycle_ms
+                + number_at(&joints, "stream", "stop_after_ms").unwrap_or(0.0)
+                + stall_ms;
             for process in launcher
                 .get_mut("process")
                 .and_then(|p| p.as_array_mut())
@@ -428,6 +428,10 @@ impl CellFiles {
                 .flatten()
                 .filter_map(|p| p.as_table_mut())
             {
+                if let Some(backoff) = process.get("restart_backoff_s").and_then(as_number) {
+                    let backoff = backoff.max((stream_stopped_ms / 1e3).ceil());
+                    process.insert("restart_backoff_s".into(), toml::Value::Float(backoff));
+                }
                 for (key, minimum) in [
                     ("ready_timeout_s", SLOW_READY_TIMEOUT_S),
                     ("stop_timeout_s", SLOW_STOP_TIMEOUT_S),
@@ -453,38 +457,11 @@ impl CellFiles {
         Ok(files)
     }
 
-    /// The joint driver's limits, from the copied joints file.
-    pub fn joint_limits(&self) -> Result<JointLimits, HarnessError> {
-        let table = read_table(&self.joints_toml)?;
-        let bad = |message: &str| HarnessError::Toml {
+    /// The joint driver's configuration, from the copied joints file.
+    pub fn joints_config(&self) -> Result<JointsConfig, HarnessError> {
+        JointsConfig::load(&self.joints_toml).map_err(|error| HarnessError::Toml {
             path: self.joints_toml.clone(),
-            message: message.to_owned(),
-        };
-        let number = |value: Option<&toml::Value>| {
-            value.and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
-        };
-        let cycle_ms = number(table.get("cycle_ms")).ok_or_else(|| bad("cycle_ms"))?;
-        let stream = table
-            .get("stream")
-            .and_then(|s| s.as_table())
-            .ok_or_else(|| bad("[stream]"))?;
-        let max_velocity = table
-            .get("joints")
-            .and_then(|j| j.as_array())
-            .ok_or_else(|| bad("[[joints]]"))?
-            .iter()
-            .map(|joint| number(joint.get("max_velocity")))
-            .collect::<Option<Vec<f64>>>()
-            .ok_or_else(|| bad("joints.max_velocity"))?;
-        Ok(JointLimits {
-            cycle_s: cycle_ms / 1000.0,
-            max_velocity,
-            stale_cycles: number(stream.get("stale_cycles")).ok_or_else(|| bad("stale_cycles"))?
-                as u32,
-            stop_after_ms: number(stream.get("stop_after_ms"))
-                .ok_or_else(|| bad("stop_after_ms"))?,
-            tpdo_window_ms: number(table.get("timeouts").and_then(|t| t.get("tpdo_window_ms")))
-                .ok_or_else(|| bad("timeouts.tpdo_window_ms"))?,
+            message: error.to_string(),
         })
     }
 
@@ -584,6 +561,13 @@ mod tests {
                 .processes
                 .iter()
                 .all(|p| p.ready_timeout >= Duration::from_secs(60))
+        );
+        // Restarted after the stream is stopped: 1 s stale controller, 1 s stale stream, 1 s
+        // stop, 1 s stall.
+        let tracker = launcher.processes.iter().find(|p| p.name == "tracker");
+        assert_eq!(
+            tracker.map(|p| p.restart_backoff),
+            Some(Duration::from_secs(4))
         );
     }
 }

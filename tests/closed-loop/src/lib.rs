@@ -10,7 +10,7 @@ mod files;
 mod recorder;
 pub mod scenarios;
 
-pub use files::{CellBus, CellFiles, CellSetup, JointLimits};
+pub use files::{CellBus, CellFiles, CellSetup};
 pub use recorder::{FrameSample, Record, Recorder, SetpointSample, StateSample, TruthSample};
 
 use std::path::{Path, PathBuf};

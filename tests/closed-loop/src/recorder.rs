@@ -40,6 +40,9 @@ pub struct FrameSample {
 pub struct StateSample {
     pub received: Instant,
     pub sample_time_ns: u64,
+    /// The driver's bus cycle, and the cycle that wrote the last set point (0: none yet).
+    pub cycle: u64,
+    pub applied_cycle: u64,
     pub stream: Option<JointStreamState>,
     pub positions: [f64; MAX_JOINTS],
     /// The driver's count of cycles whose exchange with the drives did not finish in time.
@@ -80,6 +83,12 @@ impl Record {
         &self.truths[first..]
     }
 
+    /// Truths received at or after `since` and before `until`.
+    pub fn truths_between(&self, since: Instant, until: Instant) -> &[TruthSample] {
+        let truths = self.truths_since(since);
+        &truths[..truths.partition_point(|t| t.received < until)]
+    }
+
     pub fn frames_since(&self, since: Instant) -> &[FrameSample] {
         let first = self.frames.partition_point(|f| f.received < since);
         &self.frames[first..]
@@ -88,6 +97,12 @@ impl Record {
     pub fn states_since(&self, since: Instant) -> &[StateSample] {
         let first = self.states.partition_point(|s| s.received < since);
         &self.states[first..]
+    }
+
+    /// States received at or after `since` and before `until`.
+    pub fn states_between(&self, since: Instant, until: Instant) -> &[StateSample] {
+        let states = self.states_since(since);
+        &states[..states.partition_point(|s| s.received < until)]
     }
 
     pub fn setpoints_since(&self, since: Instant) -> &[SetpointSample] {
@@ -216,6 +231,8 @@ fn record_until(
             new.states.push(StateSample {
                 received: Instant::now(),
                 sample_time_ns: s.sample_time_ns,
+                cycle: s.cycle,
+                applied_cycle: s.applied_cycle,
                 stream: JointStreamState::from_code(s.stream_state),
                 positions: s.positions,
                 missed_cycles: s.bus.missed_cycles,

@@ -5,10 +5,14 @@
 
 use std::time::{Duration, Instant};
 
+use vservo_messages::JointStreamState;
+
 use crate::analysis::{
-    CONVERGED, PoseError, final_error, joint_velocities, pose, seconds_between, settle_time, speed,
+    CONVERGED, DRIVE_COUNT_RAD, PoseError, StreamEnd, final_error, joint_velocities,
+    largest_displacement, largest_step_ratio, pose, seconds_between, settle_time, speed,
+    stream_end,
 };
-use crate::{Cell, HarnessError, TruthSample};
+use crate::{Cell, HarnessError, SetpointSample, StateSample, TruthSample};
 
 /// How long a pose must stay within [`CONVERGED`] to count as settled, at the shipped rate
 /// (a slowed cell holds `time_scale` times longer: its motion is that much slower).
@@ -189,6 +193,116 @@ pub fn retarget_mid_run(
         started,
         retargeted,
         at_retarget,
+        settled,
+    })
+}
+
+/// What [`kill_and_restart`] may mark (in a bus log, say) just before it happens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum KillEvent {
+    Kill,
+    /// The launcher has restarted the victim; the quiet cycles begin.
+    Restarted,
+    Start,
+}
+
+/// The figures of [`kill_and_restart`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct KillAndRestart {
+    pub killed: Instant,
+    pub old_pid: u32,
+    pub new_pid: u32,
+    /// The last set point received before the joint driver held, and its first Holding and
+    /// first Stopped states after the kill.
+    pub last_set_point: SetpointSample,
+    pub holding: StateSample,
+    pub stopped: StateSample,
+    /// The joint driver's supervision of the stream the kill ended, checked cycle by cycle
+    /// against `[stream]` ([`stream_end`]); the error says which cycle was off.
+    pub stream_end: Result<StreamEnd, String>,
+    /// The largest joint step from just before the kill to the new `start`, as a multiple
+    /// of what the velocity limit allows (a drive count allowed on top).
+    pub step_ratio: f64,
+    /// From the restart seen to the new `start`: the truths, and the largest joint
+    /// displacement over them (rad).
+    pub quiet_truths: usize,
+    pub quiet_motion: f64,
+    /// The convergence after the new `start` (from when it was first sent).
+    pub settled: Settled,
+}
+
+/// `start` (the default law); once the arm moves (0.05 rad/s, ÷ the cell's `time_scale`),
+/// SIGKILL of `victim`; waits for the joint driver to hold and then stop, for the launcher
+/// to restart the victim, and then for `quiet_cycles` more cell cycles in which nothing may
+/// move; then `start` again and the convergence to the start-up goal. `mark` is called just
+/// before each [`KillEvent`].
+pub fn kill_and_restart(
+    cell: &Cell,
+    victim: &str,
+    quiet_cycles: usize,
+    timeout: Duration,
+    mut mark: impl FnMut(KillEvent),
+) -> Result<KillAndRestart, HarnessError> {
+    let goal = cell.files().goal;
+    let joints = cell.files().joints_config()?;
+    let stale_cycles = u64::from(joints.stream.stale_cycles);
+    let stop_cycles = stale_cycles + joints.cycles_for_ms(joints.stream.stop_after_ms);
+    let max_velocity: Vec<f64> = joints.joints.iter().map(|j| j.max_velocity).collect();
+    let started = Instant::now();
+    cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
+    cell.wait_for_motion(started, 0.05 / cell.files().time_scale, timeout)?;
+    let restarts_before = cell.restarts(victim).unwrap_or(0);
+    mark(KillEvent::Kill);
+    let killed = Instant::now();
+    let old_pid = cell.kill(victim)?;
+    let (holding, stopped) = cell.wait_for("Holding then Stopped", timeout, |r| {
+        let states = r.states_since(killed);
+        let holding = states
+            .iter()
+            .position(|s| s.stream == Some(JointStreamState::Holding))?;
+        let stopped = states[holding..]
+            .iter()
+            .find(|s| s.stream == Some(JointStreamState::Stopped))?;
+        Some((states[holding], *stopped))
+    })?;
+    let new_pid = cell.wait_for_restart(victim, old_pid, restarts_before, timeout)?;
+    mark(KillEvent::Restarted);
+    let restarted = Instant::now();
+    cell.wait_cycles(quiet_cycles, timeout)?;
+    mark(KillEvent::Start);
+    let resumed = Instant::now();
+    let (last_set_point, stream_end, step_ratio, quiet_truths, quiet_motion) = {
+        let record = cell.record()?;
+        let last_set_point = *record
+            .setpoints
+            .iter()
+            .rev()
+            .find(|s| s.received < holding.received)
+            .ok_or_else(|| HarnessError::Recorder("no set point before Holding".into()))?;
+        let states = record.states_between(killed, resumed);
+        let around_kill = record.truths_between(killed - Duration::from_millis(300), resumed);
+        let quiet = record.truths_between(restarted, resumed);
+        (
+            last_set_point,
+            stream_end(states, stale_cycles, stop_cycles),
+            largest_step_ratio(around_kill, &max_velocity, 2.0 * DRIVE_COUNT_RAD).0,
+            quiet.len(),
+            largest_displacement(quiet),
+        )
+    };
+    cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
+    let settled = cell.converge(&goal, resumed, timeout, "convergence after the restart")?;
+    Ok(KillAndRestart {
+        killed,
+        old_pid,
+        new_pid,
+        last_set_point,
+        holding,
+        stopped,
+        stream_end,
+        step_ratio,
+        quiet_truths,
+        quiet_motion,
         settled,
     })
 }

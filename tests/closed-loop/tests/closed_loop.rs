@@ -9,11 +9,9 @@
 use std::time::{Duration, Instant};
 
 use vservo_closed_loop_tests::analysis::{
-    CONVERGED, DRIVE_COUNT_RAD as COUNT, commanded_speeds, largest_displacement,
-    largest_step_ratio, retreat_cm, speed, stop_figures,
+    CONVERGED, DRIVE_COUNT_RAD as COUNT, commanded_speeds, retreat_cm, speed, stop_figures,
 };
 use vservo_closed_loop_tests::{Cell, CellSetup, monotonic_ns, scenarios};
-use vservo_messages::JointStreamState;
 
 /// The chapter's start view (the shipped cell).
 const START: [f64; 6] = [0.0, 0.0, 30.0, 0.0, 0.0, 0.0];
@@ -166,114 +164,79 @@ fn stop_brings_the_arm_to_rest_without_overshoot() {
     cell.stop().unwrap();
 }
 
-/// Kills `victim` while servoing; the joint driver holds, then stops, within its `[stream]`
-/// cycles and without a jump; the launcher restarts the victim; nothing moves until `start`;
-/// then the cell converges.
+/// `scenarios::kill_and_restart` of `victim`: the joint driver holds, then stops, exactly
+/// at its `[stream]` cycles, and on time; no joint steps beyond its velocity limit; nothing
+/// moves after the restart until `start`; then the cell converges.
 fn kill_while_servoing(victim: &str) {
     let cell = Cell::up(&CellSetup::named(&format!("kill-{victim}"))).unwrap();
-    let limits = cell.files().joint_limits().unwrap();
-    let goal = cell.files().goal;
-    let since = Instant::now();
-    cell.ctl_until_accepted(&["start"], Duration::from_secs(10))
-        .unwrap();
-    cell.wait_for_motion(since, 0.05, Duration::from_secs(10))
-        .unwrap();
-    let restarts_before = cell.restarts(victim).unwrap();
-    let killed_at = Instant::now();
-    let old_pid = cell.kill(victim).unwrap();
-
-    // Holding, then Stopped.
-    let (holding_at, stopped_at) = cell
-        .wait_for("Holding then Stopped", Duration::from_secs(5), |r| {
-            let states = r.states_since(killed_at);
-            let holding = states
-                .iter()
-                .position(|s| s.stream == Some(JointStreamState::Holding))?;
-            let stopped = states[holding..]
-                .iter()
-                .find(|s| s.stream == Some(JointStreamState::Stopped))?;
-            Some((states[holding], *stopped))
-        })
-        .unwrap();
-    let new_pid = cell
-        .wait_for_restart(victim, old_pid, restarts_before, Duration::from_secs(15))
-        .unwrap();
-    // Quiet period after the restart, before `start`: nothing may move.
-    std::thread::sleep(Duration::from_millis(1500));
-    let restarted_at = Instant::now() - Duration::from_millis(1500);
-    {
-        let record = cell.record().unwrap();
-        // On the processes' own clocks (CLOCK_MONOTONIC): the controller's publish time of
-        // the last set point, the joint driver's sample time of its states.
-        let last_set_point = record
-            .setpoints
-            .iter()
-            .rev()
-            .find(|s| s.received < holding_at.received)
-            .expect("no set point before Holding");
-        let stale = Duration::from_secs_f64(f64::from(limits.stale_cycles) * limits.cycle_s);
-        let stop_after = Duration::from_secs_f64(limits.stop_after_ms / 1000.0);
-        let cycle = Duration::from_secs_f64(limits.cycle_s);
-        // The driver drains its set points at the top of a cycle and then waits for the
-        // cycle's deadline, so a set point is taken one or two cycles after it was
-        // published, and whole cycles are counted from there; its states are sampled when
-        // the cycle's TPDOs are in (within tpdo_window_ms); 2 ms for scheduling jitter.
-        let pickup = cycle * 2;
-        let jitter = Duration::from_secs_f64(limits.tpdo_window_ms / 1000.0 + 0.002);
-        let since_set_point =
-            |ns: u64| Duration::from_nanos(ns.saturating_sub(last_set_point.publish_time_ns));
-        let to_holding = since_set_point(holding_at.sample_time_ns);
-        let to_stopped = since_set_point(stopped_at.sample_time_ns);
-        let around_kill = record.truths_since(killed_at - Duration::from_millis(300));
-        let (step_ratio, _) = largest_step_ratio(around_kill, &limits.max_velocity, 2.0 * COUNT);
-        let quiet = record.truths_since(restarted_at);
-        let quiet_motion = largest_displacement(quiet);
-        println!(
-            "kill {victim}: last set point {:.0} ms after the kill; Holding after {:.0} ms, Stopped after {:.0} ms (configured {:.0} / {:.0} ms); largest step {:.2} × vmax·T; restarted as pid {new_pid}; motion before start {:.1e} rad",
-            last_set_point
-                .received
-                .saturating_duration_since(killed_at)
-                .as_secs_f64()
-                * 1e3,
-            to_holding.as_secs_f64() * 1e3,
-            to_stopped.as_secs_f64() * 1e3,
-            stale.as_secs_f64() * 1e3,
-            (stale + stop_after).as_secs_f64() * 1e3,
-            step_ratio,
-            quiet_motion
-        );
-        assert!(
-            to_holding + jitter >= stale && to_holding <= stale + pickup + jitter,
-            "Holding after {to_holding:?}"
-        );
-        assert!(
-            to_stopped + jitter >= stale + stop_after
-                && to_stopped <= stale + stop_after + pickup + jitter,
-            "Stopped after {to_stopped:?}"
-        );
-        assert!(
-            step_ratio <= 1.0,
-            "a joint stepped {step_ratio:.2} × vmax·T"
-        );
-        assert!(
-            quiet.len() > 100,
-            "only {} truths after the restart",
-            quiet.len()
-        );
-        assert!(
-            quiet_motion <= 2.0 * COUNT,
-            "moved {quiet_motion:.2e} rad before start"
-        );
-    }
-    assert!(!cell.has_ended());
-    let resumed = Instant::now();
-    cell.ctl_until_accepted(&["start"], Duration::from_secs(5))
-        .unwrap();
-    let settled = converge(&cell, &goal, resumed, "convergence after the restart");
+    let joints = cell.files().joints_config().unwrap();
+    // Quiet for 1.5 s after the restart.
+    let run = scenarios::kill_and_restart(&cell, victim, 150, CONVERGE_TIMEOUT, |_| {})
+        .unwrap_or_else(|e| panic!("{e}"));
+    let end = run
+        .stream_end
+        .as_ref()
+        .unwrap_or_else(|e| panic!("kill {victim}: {e}"));
+    // On the processes' own clocks (CLOCK_MONOTONIC): the controller's publish time of the
+    // last set point, the joint driver's sample time of its states. The driver drains its
+    // set points at the top of a cycle and then waits for the cycle's deadline, so a set
+    // point is taken one or two cycles after it was published, and whole cycles are counted
+    // from there; its states are sampled when the cycle's TPDOs are in (within
+    // tpdo_window_ms); 2 ms for scheduling jitter.
+    let cycle = Duration::from_secs_f64(joints.cycle_s());
+    let stale = cycle * joints.stream.stale_cycles;
+    let stop_after = cycle * joints.cycles_for_ms(joints.stream.stop_after_ms) as u32;
+    let pickup = cycle * 2;
+    let jitter = Duration::from_millis(joints.timeouts.tpdo_window_ms + 2);
+    let since_set_point =
+        |ns: u64| Duration::from_nanos(ns.saturating_sub(run.last_set_point.publish_time_ns));
+    let to_holding = since_set_point(run.holding.sample_time_ns);
+    let to_stopped = since_set_point(run.stopped.sample_time_ns);
     println!(
-        "kill {victim}: converged {:.2} s after start",
-        settled.as_secs_f64()
+        "kill {victim}: last set point {:.0} ms after the kill, applied in cycle {}; Holding in cycle {} after {:.0} ms, Stopped in cycle {} after {:.0} ms (configured {:.0} / {:.0} ms); largest step {:.2} × vmax·T; restarted as pid {}; motion before start {:.1e} rad over {} truths; converged {:.2} s after start",
+        run.last_set_point
+            .received
+            .saturating_duration_since(run.killed)
+            .as_secs_f64()
+            * 1e3,
+        end.applied_cycle,
+        end.holding_cycle,
+        to_holding.as_secs_f64() * 1e3,
+        end.stopped_cycle,
+        to_stopped.as_secs_f64() * 1e3,
+        stale.as_secs_f64() * 1e3,
+        (stale + stop_after).as_secs_f64() * 1e3,
+        run.step_ratio,
+        run.new_pid,
+        run.quiet_motion,
+        run.quiet_truths,
+        run.settled.after.as_secs_f64()
     );
+    assert!(
+        to_holding + jitter >= stale && to_holding <= stale + pickup + jitter,
+        "Holding after {to_holding:?}"
+    );
+    assert!(
+        to_stopped + jitter >= stale + stop_after
+            && to_stopped <= stale + stop_after + pickup + jitter,
+        "Stopped after {to_stopped:?}"
+    );
+    assert!(
+        run.step_ratio <= 1.0,
+        "a joint stepped {:.2} × vmax·T",
+        run.step_ratio
+    );
+    assert!(
+        run.quiet_truths >= 150,
+        "only {} truths after the restart",
+        run.quiet_truths
+    );
+    assert!(
+        run.quiet_motion <= 2.0 * COUNT,
+        "moved {:.2e} rad before start",
+        run.quiet_motion
+    );
+    assert!(!cell.has_ended());
     cell.stop().unwrap();
 }
 

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use vservo_closed_loop_tests::analysis::{
     Approach, CONVERGED, DRIVE_COUNT_RAD as COUNT, approach, commanded_speeds, speed, stop_figures,
 };
-use vservo_closed_loop_tests::scenarios::{self, Settled};
+use vservo_closed_loop_tests::scenarios::{self, KillEvent, Settled};
 use vservo_closed_loop_tests::{Cell, CellBus, CellSetup, Record};
 use vservo_hil_tests::candump_log::{self, CandumpLog, LoggedFrame};
 use vservo_hil_tests::{BUS_A, exclusive_devices, require_can};
@@ -49,7 +49,20 @@ const SERVO_END_MARKER: u16 = 0x7eb;
 const RETARGET_MARKER: u16 = 0x7ed;
 /// Sent just before `stop` in the stop scenario.
 const STOP_MARKER: u16 = 0x7ea;
-const MARKERS: [u16; 4] = [SERVO_MARKER, SERVO_END_MARKER, RETARGET_MARKER, STOP_MARKER];
+/// The kill scenarios: just before the SIGKILL, once the victim is restarted, and just
+/// before the `start` after it.
+const KILL_MARKER: u16 = 0x7e9;
+const RESTARTED_MARKER: u16 = 0x7e8;
+const RESUME_MARKER: u16 = 0x7e7;
+const MARKERS: [u16; 7] = [
+    SERVO_MARKER,
+    SERVO_END_MARKER,
+    RETARGET_MARKER,
+    STOP_MARKER,
+    KILL_MARKER,
+    RESTARTED_MARKER,
+    RESUME_MARKER,
+];
 
 /// The last RPDO target of each drive is the joint the arm settled at, within this (rad). At
 /// rest the drives' lag leaves nothing between target and actual but rounding; in slow motion
@@ -588,6 +601,125 @@ fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
         on_bus.largest_retreat <= 2.0 * COUNT,
         "the RPDO targets passed where they end and came back: {on_bus:?}"
     );
+}
+
+/// `scenarios::kill_and_restart` of `victim` on vcan0, judged by cycles and events: the
+/// joint driver holds and then stops exactly at its `[stream]` cycles after the last set
+/// point it wrote; on the bus no RPDO target steps further in a cycle than the velocity
+/// limit allows, and from the restart to the new `start` the targets do not change at all;
+/// the truth agrees (no step beyond the limit, no motion while quiet); after `start` the
+/// cell converges and the RPDO targets approach where it settles.
+fn kill_on_vcan(victim: &str) {
+    let started = Instant::now();
+    // Two seconds of cell time after the restart.
+    let quiet_cycles = (2.0 * RATE_HZ) as usize;
+    let Some(((run, record), log, joints)) =
+        on_vcan(&format!("vcan-kill-{victim}"), |cell, candump| {
+            let run = scenarios::kill_and_restart(
+                cell,
+                victim,
+                quiet_cycles,
+                CONVERGE_TIMEOUT,
+                |event| {
+                    let marker = match event {
+                        KillEvent::Kill => KILL_MARKER,
+                        KillEvent::Restarted => RESTARTED_MARKER,
+                        KillEvent::Start => RESUME_MARKER,
+                    };
+                    candump.mark(marker).unwrap()
+                },
+            )
+            .unwrap_or_else(|error| panic!("{error}"));
+            (run, cell.record().unwrap().clone())
+        })
+    else {
+        return;
+    };
+    print_pace(victim, &record, run.killed, 1.0 / RATE_HZ, &log);
+    let cycle_of = |marker: u16| {
+        let at = candump_log::marker(&log.frames, marker)
+            .unwrap_or_else(|| panic!("marker {marker:03X} not in the log"));
+        // The first cycle closed by a SYNC after the marker.
+        log.syncs[1..].partition_point(|&sync| sync < at)
+    };
+    let (killed, restarted, resumed) = (
+        cycle_of(KILL_MARKER),
+        cycle_of(RESTARTED_MARKER),
+        cycle_of(RESUME_MARKER),
+    );
+    let targets = log.targets(&joints, 0);
+    let cycle_s = joints.cycle_s();
+    let step_ratio = targets[killed.saturating_sub(1)..resumed]
+        .windows(2)
+        .flat_map(|pair| {
+            joints.joints.iter().enumerate().map(move |(j, joint)| {
+                ((pair[1][j] - pair[0][j]).abs() - COUNT).max(0.0) / (joint.max_velocity * cycle_s)
+            })
+        })
+        .fold(0.0, f64::max);
+    let quiet = &targets[restarted..resumed];
+    let quiet_change = quiet
+        .iter()
+        .flat_map(|t| t.iter().zip(&quiet[0]).map(|(a, b)| (a - b).abs()))
+        .fold(0.0, f64::max);
+    let end = run.stream_end.as_ref();
+    println!(
+        "kill {victim} on vcan0 at {RATE_HZ} Hz: {end:?}; on the bus: largest RPDO step {step_ratio:.2} \
+         × vmax·T from the kill to the new start, targets changed by {quiet_change:.1e} rad over \
+         the {} cycles from the restart to it; truth: largest step {:.2} × vmax·T, motion before \
+         start {:.1e} rad over {} truths; restarted as pid {}; converged {:.1} s after start; \
+         the test took {:.0} s",
+        resumed - restarted,
+        run.step_ratio,
+        run.quiet_motion,
+        run.quiet_truths,
+        run.new_pid,
+        run.settled.after.as_secs_f64(),
+        started.elapsed().as_secs_f64()
+    );
+    if let Err(error) = end {
+        panic!("kill {victim}: {error}");
+    }
+    assert!(
+        step_ratio <= 1.0,
+        "an RPDO target stepped {step_ratio:.2} × vmax·T"
+    );
+    assert!(
+        resumed - restarted >= quiet_cycles / 2,
+        "only {} cycles on the bus from the restart to the new start",
+        resumed - restarted
+    );
+    assert_eq!(quiet_change, 0.0, "the RPDO targets moved before start");
+    assert!(
+        run.step_ratio <= 1.0,
+        "a joint stepped {:.2} × vmax·T",
+        run.step_ratio
+    );
+    assert!(
+        run.quiet_truths >= quiet_cycles,
+        "only {} truths after the restart",
+        run.quiet_truths
+    );
+    assert!(
+        run.quiet_motion <= 2.0 * COUNT,
+        "moved {:.2e} rad before start",
+        run.quiet_motion
+    );
+    check_approach(
+        &format!("after the {victim} restart"),
+        &log.targets(&joints, resumed),
+        &run.settled,
+    );
+}
+
+#[test]
+fn killing_the_tracker_holds_stops_and_resumes_after_start_on_vcan_with_candump() {
+    kill_on_vcan("tracker");
+}
+
+#[test]
+fn killing_the_controller_holds_stops_and_resumes_after_start_on_vcan_with_candump() {
+    kill_on_vcan("controller");
 }
 
 /// The log checks on made-up logs (no bus needed).
