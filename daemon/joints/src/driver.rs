@@ -283,11 +283,12 @@ impl<T: CanTransport> JointDriver<T> {
         self.run_cycle(Some(grace_ns))
     }
 
-    /// Whether set points may trigger the cycle: only while the stream is fresh and the
-    /// drives follow it. Otherwise (waiting, holding, stopped, enabling, quick stop, fault)
-    /// the timer drives the cycle.
+    /// Whether set points may trigger the cycle: while the drives follow them and the stream
+    /// takes them — waiting for its first (so a session's first frames get a cycle each, not
+    /// merged on the timer), fresh, or holding (a fresh set point resumes). Otherwise
+    /// (stopped, enabling, quick stop, fault) the timer drives the cycle.
     pub fn set_points_trigger(&self) -> bool {
-        self.stream == StreamState::Fresh && self.master.mode() == MasterMode::Operational
+        self.stream != StreamState::Stopped && self.master.mode() == MasterMode::Operational
     }
 
     /// `triggered`: run now with this fallback grace instead of on the timer.

@@ -206,8 +206,8 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
             "states out of order or repeated"
         );
     }
-    // (a) From the third set point on (the first is taken by the timer while waiting), each
-    // is written right after it arrives, before the next one is published.
+    // (a) From the first set point on (it triggers its cycle while the stream is still
+    // waiting), each is written right after it arrives, before the next one is published.
     let first_state_of = |sequence: u64| {
         received
             .iter()
@@ -216,7 +216,7 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
     };
     let mut latencies = Vec::new();
     let mut in_time = 0;
-    for sequence in 3..=STEADY {
+    for sequence in 1..=STEADY {
         let state = first_state_of(sequence).expect("every steady set point is applied");
         let latency = state.write_time_ns - published[sequence as usize];
         latencies.push(latency);
@@ -228,7 +228,7 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
     let steady_syncs: Vec<u64> = syncs
         .iter()
         .copied()
-        .filter(|t| *t > published[3] && *t < published[STEADY as usize])
+        .filter(|t| *t > published[1] && *t < published[STEADY as usize])
         .collect();
     let mut intervals: Vec<u64> = steady_syncs.windows(2).map(|w| w[1] - w[0]).collect();
     intervals.sort_unstable();
@@ -242,11 +242,18 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
         ms(quantile(&intervals, 0.5)),
         ms(*intervals.last().unwrap()),
         steady_syncs.len(),
-        STEADY - 2,
+        STEADY,
     );
     assert!(quantile(&latencies, 0.5) < period / 4, "{latencies:?}");
+    // The session's first set point has a cycle of its own, at once.
+    let first = first_state_of(1).unwrap();
     assert!(
-        in_time as f64 >= 0.9 * (STEADY - 2) as f64,
+        first.write_time_ns - published[1] < period / 4 && first.write_time_ns < published[2],
+        "the first set point was written {:.3} ms after it was published",
+        ms(first.write_time_ns - published[1])
+    );
+    assert!(
+        in_time as f64 >= 0.9 * STEADY as f64,
         "only {in_time} set points written before the next one"
     );
     let spacing_p50 = quantile(&intervals, 0.5);
@@ -255,7 +262,7 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
         "SYNCs follow the 100 Hz set points: {intervals:?}"
     );
     assert!(
-        stats.triggered >= STEADY - 2,
+        stats.triggered >= STEADY,
         "cycles triggered by set points: {stats}"
     );
 
