@@ -231,6 +231,28 @@ pub struct KillAndRestart {
     pub settled: Settled,
 }
 
+impl KillAndRestart {
+    /// What every kill run must show: the stream ended as the driver's `[stream]` cycles
+    /// say; no joint stepped beyond its velocity limit; at least `quiet_cycles` truths after
+    /// the restart and no motion over them (two drive counts).
+    pub fn check(&self, quiet_cycles: usize) -> Result<&StreamEnd, String> {
+        let end = self.stream_end.as_ref()?;
+        if self.step_ratio > 1.0 {
+            return Err(format!("a joint stepped {:.2} × vmax·T", self.step_ratio));
+        }
+        if self.quiet_truths < quiet_cycles {
+            return Err(format!(
+                "only {} truths after the restart",
+                self.quiet_truths
+            ));
+        }
+        if self.quiet_motion > 2.0 * DRIVE_COUNT_RAD {
+            return Err(format!("moved {:.2e} rad before start", self.quiet_motion));
+        }
+        Ok(end)
+    }
+}
+
 /// `start` (the default law); once the arm moves (0.05 rad/s, ÷ the cell's `time_scale`),
 /// SIGKILL of `victim`; waits for the joint driver to hold and then stop, for the launcher
 /// to restart the victim, and then for `quiet_cycles` more cell cycles in which nothing may

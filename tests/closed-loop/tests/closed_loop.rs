@@ -171,11 +171,11 @@ fn kill_while_servoing(victim: &str) {
     let cell = Cell::up(&CellSetup::named(&format!("kill-{victim}"))).unwrap();
     let joints = cell.files().joints_config().unwrap();
     // Quiet for 1.5 s after the restart.
-    let run = scenarios::kill_and_restart(&cell, victim, 150, CONVERGE_TIMEOUT, |_| {})
+    let quiet_cycles = 150;
+    let run = scenarios::kill_and_restart(&cell, victim, quiet_cycles, CONVERGE_TIMEOUT, |_| {})
         .unwrap_or_else(|e| panic!("{e}"));
     let end = run
-        .stream_end
-        .as_ref()
+        .check(quiet_cycles)
         .unwrap_or_else(|e| panic!("kill {victim}: {e}"));
     // On the processes' own clocks (CLOCK_MONOTONIC): the controller's publish time of the
     // last set point, the joint driver's sample time of its states. The driver drains its
@@ -220,21 +220,6 @@ fn kill_while_servoing(victim: &str) {
         to_stopped + jitter >= stale + stop_after
             && to_stopped <= stale + stop_after + pickup + jitter,
         "Stopped after {to_stopped:?}"
-    );
-    assert!(
-        run.step_ratio <= 1.0,
-        "a joint stepped {:.2} × vmax·T",
-        run.step_ratio
-    );
-    assert!(
-        run.quiet_truths >= 150,
-        "only {} truths after the restart",
-        run.quiet_truths
-    );
-    assert!(
-        run.quiet_motion <= 2.0 * COUNT,
-        "moved {:.2e} rad before start",
-        run.quiet_motion
     );
     assert!(!cell.has_ended());
     cell.stop().unwrap();

@@ -662,9 +662,9 @@ fn kill_on_vcan(victim: &str) {
         .iter()
         .flat_map(|t| t.iter().zip(&quiet[0]).map(|(a, b)| (a - b).abs()))
         .fold(0.0, f64::max);
-    let end = run.stream_end.as_ref();
+    let checked = run.check(quiet_cycles);
     println!(
-        "kill {victim} on vcan0 at {RATE_HZ} Hz: {end:?}; on the bus: largest RPDO step {step_ratio:.2} \
+        "kill {victim} on vcan0 at {RATE_HZ} Hz: {checked:?}; on the bus: largest RPDO step {step_ratio:.2} \
          × vmax·T from the kill to the new start, targets changed by {quiet_change:.1e} rad over \
          the {} cycles from the restart to it; truth: largest step {:.2} × vmax·T, motion before \
          start {:.1e} rad over {} truths; restarted as pid {}; converged {:.1} s after start; \
@@ -677,7 +677,7 @@ fn kill_on_vcan(victim: &str) {
         run.settled.after.as_secs_f64(),
         started.elapsed().as_secs_f64()
     );
-    if let Err(error) = end {
+    if let Err(error) = checked {
         panic!("kill {victim}: {error}");
     }
     assert!(
@@ -690,21 +690,6 @@ fn kill_on_vcan(victim: &str) {
         resumed - restarted
     );
     assert_eq!(quiet_change, 0.0, "the RPDO targets moved before start");
-    assert!(
-        run.step_ratio <= 1.0,
-        "a joint stepped {:.2} × vmax·T",
-        run.step_ratio
-    );
-    assert!(
-        run.quiet_truths >= quiet_cycles,
-        "only {} truths after the restart",
-        run.quiet_truths
-    );
-    assert!(
-        run.quiet_motion <= 2.0 * COUNT,
-        "moved {:.2e} rad before start",
-        run.quiet_motion
-    );
     check_approach(
         &format!("after the {victim} restart"),
         &log.targets(&joints, resumed),
