@@ -1,0 +1,301 @@
+//! Test-only: the controller's side of a running joint-driver process. [`Controller`]
+//! publishes set points and collects the joint states of a namespace; [`follow_hold_stop`]
+//! is the exchange both the host-bus and the vcan process tests check; [`Children`] ends the
+//! processes a test started, also when it fails half-way. Assertions go by received joint
+//! states, never by wall time (the patience only detects a broken exchange).
+
+use std::process::{Child, ExitStatus};
+use std::time::{Duration, Instant};
+
+use vservo_messages::iceoryx2::prelude::{Node, WaitSet, ipc};
+use vservo_messages::{
+    Inlet, JointSetpoint, JointState, JointStreamState, Outlet, Services, Shutdown, Stamp, Wake,
+    monotonic_now_ns, open_node, wait, waitset,
+};
+
+/// The set-point publisher and joint-state subscriber of one namespace, with every state
+/// received so far.
+pub struct Controller {
+    states: Inlet<JointState, ()>,
+    set_points: Outlet<JointSetpoint, ()>,
+    shutdown: Shutdown,
+    waitset: WaitSet<ipc::Service>,
+    pub received: Vec<JointState>,
+    patience: Duration,
+    started: Instant,
+    /// Last field, dropped last: the ports belong to it.
+    _node: Node<ipc::Service>,
+}
+
+impl Controller {
+    /// Opens the services of `namespace` (before the joint driver starts, so that no state
+    /// is missed); `patience` bounds every wait.
+    pub fn open(name: &str, namespace: &str, patience: Duration) -> Self {
+        let (node, _) = open_node(name).expect("node");
+        let services = Services::new(&node, namespace);
+        let states = services.joint_states().unwrap().inlet().unwrap();
+        let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
+        Self {
+            states,
+            set_points,
+            shutdown: Shutdown::install().unwrap(),
+            waitset: waitset().unwrap(),
+            received: Vec::new(),
+            patience,
+            started: Instant::now(),
+            _node: node,
+        }
+    }
+
+    /// Waits (up to `timeout`) for joint states and appends them; whether any came.
+    pub fn receive(&mut self, timeout: Duration) -> bool {
+        assert!(
+            self.started.elapsed() < self.patience,
+            "no joint states: {:?}",
+            self.received.last()
+        );
+        {
+            let _states = self
+                .waitset
+                .attach_notification(&self.states.listener)
+                .unwrap();
+            let _signal = self.waitset.attach_notification(&self.shutdown).unwrap();
+            if let Wake::Shutdown = wait(
+                &self.waitset,
+                &[&self.states.listener],
+                &self.shutdown,
+                timeout,
+            )
+            .unwrap()
+            {
+                panic!("the test itself was interrupted");
+            }
+        }
+        let before = self.received.len();
+        self.collect();
+        self.received.len() > before
+    }
+
+    /// Appends the states waiting in the subscriber, without waiting.
+    pub fn collect(&mut self) {
+        while let Some(sample) = self.states.subscriber.receive().unwrap() {
+            self.received.push(*sample.payload());
+        }
+    }
+
+    /// Receives until `states` more have come.
+    pub fn receive_states(&mut self, states: usize) {
+        let until = self.received.len() + states;
+        while self.received.len() < until {
+            self.receive(Duration::from_secs(5));
+        }
+    }
+
+    /// Drops the states waiting in the subscriber (a dead driver's).
+    pub fn discard_waiting(&self) {
+        while self.states.subscriber.receive().unwrap().is_some() {}
+    }
+
+    pub fn last(&self) -> JointState {
+        *self.received.last().expect("a joint state")
+    }
+
+    /// Publishes set point `sequence` of `session` (0: none), `increment` on each of the
+    /// first `joints` joints.
+    pub fn publish(&self, session: (u32, u64), sequence: u64, joints: usize, increment: f64) {
+        let now = monotonic_now_ns();
+        let mut set_point = JointSetpoint {
+            stamp: Stamp {
+                sequence,
+                capture_time_ns: now,
+            },
+            setpoint_sequence: sequence,
+            publish_time_ns: now,
+            count: joints as u32,
+            session: session.0,
+            session_start_ns: session.1,
+            ..JointSetpoint::default()
+        };
+        set_point.increments[..joints].fill(increment);
+        self.set_points.send_copy(set_point).unwrap();
+    }
+}
+
+/// The stream [`follow_hold_stop`] sends.
+#[derive(Debug, Clone, Copy)]
+pub struct Stream {
+    pub joints: usize,
+    pub set_points: u64,
+    pub increment_rad: f64,
+    /// How far the joints may end from the increments' sum (the drives' lag, rounding).
+    pub tolerance_rad: f64,
+    /// States to wait for the servo lag to settle, and for an ignored set point to show.
+    pub settle_states: usize,
+}
+
+/// What [`follow_hold_stop`] saw: the first state, and the states at the stop and after the
+/// ignored set point.
+#[derive(Debug, Clone, Copy)]
+pub struct StreamRun {
+    pub first: JointState,
+    pub at_stop: JointState,
+    pub ignored: JointState,
+}
+
+fn stream_state(state: &JointState) -> Option<JointStreamState> {
+    JointStreamState::from_code(state.stream_state)
+}
+
+/// The exchange with a freshly started driver: its first state waits for set points; the
+/// set points, one at a time (the next once the previous is on the bus), are applied and
+/// their increments integrated in full; the stream then goes stale — Fresh, Holding, then
+/// Stopped, in that order — and a later set point is ignored (nothing moves).
+pub fn follow_hold_stop(controller: &mut Controller, stream: &Stream) -> StreamRun {
+    while !controller.receive(Duration::from_secs(5)) {}
+    let first = controller.received[0];
+    assert_eq!(first.count, stream.joints as u32);
+    assert_eq!(stream_state(&first), Some(JointStreamState::Waiting));
+
+    let mut sent = 0;
+    while sent < stream.set_points {
+        if controller.last().applied.sequence == sent {
+            sent += 1;
+            controller.publish((0, 0), sent, stream.joints, stream.increment_rad);
+        }
+        controller.receive(Duration::from_secs(5));
+    }
+    while controller.last().applied.sequence != stream.set_points {
+        controller.receive(Duration::from_secs(5));
+    }
+    let received = &controller.received;
+    let last_applied = received
+        .iter()
+        .position(|state| state.applied.sequence == stream.set_points)
+        .unwrap();
+    let fresh = received[last_applied];
+    assert_eq!(stream_state(&fresh), Some(JointStreamState::Fresh));
+    assert!(fresh.end_to_end.samples == stream.set_points && fresh.end_to_end.max_ns > 0);
+    assert!(fresh.write_time_ns >= fresh.applied.capture_time_ns);
+
+    // Stale: holding, then the controlled stop.
+    while stream_state(&controller.last()) != Some(JointStreamState::Stopped) {
+        controller.receive(Duration::from_secs(5));
+    }
+    let after: Vec<_> = controller.received[last_applied..]
+        .iter()
+        .map(|state| stream_state(state).unwrap())
+        .collect();
+    let holding = after
+        .iter()
+        .position(|state| *state == JointStreamState::Holding)
+        .expect("a stale stream holds before it stops");
+    let stopped = after
+        .iter()
+        .position(|state| *state == JointStreamState::Stopped)
+        .unwrap();
+    assert!(holding < stopped, "{after:?}");
+    assert!(
+        after[..holding]
+            .iter()
+            .all(|state| *state == JointStreamState::Fresh),
+        "{after:?}"
+    );
+
+    // The driver integrates the increments into its goal and the command reaches it well
+    // within the stale limit, so once the servo lag has settled the joints moved by the sum.
+    controller.receive_states(stream.settle_states);
+    let at_stop = controller.last();
+    let expected = stream.set_points as f64 * stream.increment_rad;
+    for joint in 0..stream.joints {
+        let moved = at_stop.positions[joint] - first.positions[joint];
+        assert!(
+            (moved - expected).abs() < stream.tolerance_rad,
+            "joint {joint} moved {moved} rad, increments sum to {expected}"
+        );
+        assert_eq!(at_stop.fault_bits[joint], 0);
+    }
+
+    // After the stop a set point is ignored: the joints do not move.
+    let ignored_sequence = stream.set_points + 1;
+    controller.publish(
+        (0, 0),
+        ignored_sequence,
+        stream.joints,
+        stream.increment_rad,
+    );
+    controller.receive_states(stream.settle_states);
+    let ignored = controller.last();
+    assert_eq!(ignored.applied.sequence, stream.set_points);
+    assert_eq!(stream_state(&ignored), Some(JointStreamState::Stopped));
+    for joint in 0..stream.joints {
+        assert!(
+            (ignored.positions[joint] - at_stop.positions[joint]).abs()
+                < stream.tolerance_rad / 10.0,
+            "joint {joint} moved after the stop"
+        );
+    }
+    StreamRun {
+        first,
+        at_stop,
+        ignored,
+    }
+}
+
+/// The processes a test started, killed (SIGKILL) if they are still running when it ends.
+#[derive(Default)]
+pub struct Children(pub Vec<(&'static str, Child)>);
+
+impl Children {
+    pub fn push(&mut self, name: &'static str, child: Child) {
+        self.0.push((name, child));
+    }
+
+    /// SIGTERM to the child `name` and its exit (SIGKILL and panic after `patience`): the
+    /// status and its standard output.
+    pub fn terminate(&mut self, name: &str, patience: Duration) -> (ExitStatus, String) {
+        let index = self
+            .0
+            .iter()
+            .position(|(n, _)| *n == name)
+            .unwrap_or_else(|| panic!("no child {name}"));
+        let (_, mut child) = self.0.remove(index);
+        // SAFETY: kill(2) on a child this test started.
+        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+        let start = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                let mut out = String::new();
+                if let Some(mut stdout) = child.stdout.take() {
+                    std::io::Read::read_to_string(&mut stdout, &mut out).unwrap();
+                }
+                return (status, out);
+            }
+            if start.elapsed() > patience {
+                let _ = child.kill();
+                panic!("{name} did not exit after SIGTERM");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// SIGKILL to the child `name`, reaped.
+    pub fn kill(&mut self, name: &str) {
+        let index = self
+            .0
+            .iter()
+            .position(|(n, _)| *n == name)
+            .unwrap_or_else(|| panic!("no child {name}"));
+        let (_, mut child) = self.0.remove(index);
+        child.kill().unwrap();
+        child.wait().unwrap();
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.0 {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
