@@ -274,7 +274,8 @@ fn await_set_point<T: CanTransport>(
 }
 
 /// Runs the cycle until `shutdown`, then stops the joints under control and returns. While
-/// the stream is fresh (and `stream.frame_synchronous`), a set point's arrival runs the cycle
+/// the stream takes set points ([`JointDriver::set_points_trigger`], and
+/// `stream.frame_synchronous`), a set point's arrival runs the cycle
 /// at once; otherwise, and as the fallback, the timer does (see docs/joints.md,
 /// "Frame-synchronous cycle"). The set-point wait sleeps in real time, so the master's clock
 /// must be CLOCK_MONOTONIC ([`MonotonicClock`]) unless `stream.frame_synchronous` is off.
