@@ -431,6 +431,10 @@ fn measure(
     let grace_ns = GRACE.as_nanos() as u64;
     while monotonic_now_ns() < window_end_ns + grace_ns {
         read_all(&mut recorder)?;
+        // Each loop (about 1 ms): where the hypervisor's stalls fall, for the losses.
+        if let Ok(ticks) = cpu::read_steal() {
+            recorder.on_steal(monotonic_now_ns(), ticks);
+        }
         if cpu_after.is_none() && monotonic_now_ns() >= window_end_ns {
             cpu_after = Some((cpu_snapshot(&pids)?, cpu_started.elapsed()));
             steal_after = cpu::read_steal().ok();

@@ -113,7 +113,22 @@ pub struct Summary {
     pub stopped_or_faulted_cycles: u64,
     /// Every frame counted in `losses.setpoints_not_applied`.
     pub unapplied: Vec<Unapplied>,
+    /// Whether the losses coincide with the hypervisor's stalls (`None`: no steal samples).
+    pub stalls: Option<StallCoincidence>,
 }
+
+/// How many lost cycles lie within [`STALL_MARGIN_NS`] of a rise of the VM's steal time, and
+/// how many would by chance: the part of the window that margin around the rises covers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StallCoincidence {
+    pub losses: u64,
+    pub near_stolen_time: u64,
+    pub by_chance: f64,
+}
+
+/// A loss this close to a rise of the steal counter counts as on a stall: the counter moves in
+/// whole ticks (4–10 ms), read by the bench every few ms, itself stalled with the rest.
+pub const STALL_MARGIN_NS: u64 = 30_000_000;
 
 impl Summary {
     /// Capture → CAN write.
@@ -132,6 +147,8 @@ pub struct Recorder {
     joint_states: Vec<(u64, u64, bool)>,
     /// (truth time, sequence).
     truths: Vec<(u64, u64)>,
+    /// (time, the VM's steal counter in ticks), sampled by the bench.
+    steal: Vec<(u64, u64)>,
     /// First CAN-write time per applied frame whose set point the bench had not read yet
     /// (it reads the streams in turn: a joint state can come out before its set point).
     early_writes: BTreeMap<u64, u64>,
@@ -150,6 +167,7 @@ impl Recorder {
             joint_states: Vec::with_capacity(cycles),
             truths: Vec::with_capacity(cycles),
             early_writes: BTreeMap::new(),
+            steal: Vec::with_capacity(cycles),
         }
     }
 
@@ -213,6 +231,11 @@ impl Recorder {
         self.truths.push((truth.time_ns, truth.sequence));
     }
 
+    /// The VM's steal counter (`cpu::read_steal`) read at `time_ns`.
+    pub fn on_steal(&mut self, time_ns: u64, ticks: u64) {
+        self.steal.push((time_ns, ticks));
+    }
+
     /// Capture time of the first frame a set point was seen for: where servoing began.
     pub fn first_setpoint_capture_ns(&self) -> Option<u64> {
         self.frames
@@ -232,11 +255,17 @@ impl Recorder {
             .map(|(&sequence, f)| (sequence, f))
             .collect();
         let mut losses = Losses::default();
+        // When each lost cycle was lost, whichever stage lost it.
+        let mut loss_times = Vec::new();
         let expected_frames = match (frames.first(), frames.last()) {
             (Some((first, _)), Some((last, _))) => last - first + 1,
             _ => 0,
         };
         losses.frames_skipped = expected_frames - frames.len() as u64;
+        for pair in frames.windows(2) {
+            let skipped = pair[1].0 - pair[0].0 - 1;
+            loss_times.extend(std::iter::repeat_n(pair[1].1.capture_ns, skipped as usize));
+        }
 
         let mut from_capture: [Vec<u64>; 4] = Default::default();
         let mut own: [Vec<u64>; 4] = Default::default();
@@ -247,10 +276,13 @@ impl Recorder {
             let ends = frame.stage_ends();
             if frame.features_publish_ns.is_none() {
                 losses.frames_without_features += 1;
+                loss_times.push(frame.capture_ns);
             } else if frame.setpoint_publish_ns.is_none() {
                 losses.features_without_setpoint += 1;
+                loss_times.push(frame.capture_ns);
             } else if frame.can_write_ns.is_none() {
                 losses.setpoints_not_applied += 1;
+                loss_times.push(frame.capture_ns);
                 let setpoint_ns = frame.setpoint_publish_ns;
                 let neighbour = |at: Option<usize>| {
                     at.and_then(|i| frames.get(i))
@@ -305,16 +337,21 @@ impl Recorder {
         if let (Some(first), Some(last)) = (states.first(), states.last()) {
             losses.driver_missed_cycles = last.1.saturating_sub(first.1);
         }
-        losses.joint_state_gaps = states
-            .windows(2)
-            .filter(|pair| pair[1].0.saturating_sub(pair[0].0) * 2 > period_ns * 3)
-            .count() as u64;
-        losses.cell_overruns = sequence_gaps(
-            self.truths
-                .iter()
-                .filter(|(t, _)| in_window(*t))
-                .map(|(_, sequence)| *sequence),
-        );
+        for pair in states.windows(2) {
+            let missed = pair[1].1.saturating_sub(pair[0].1);
+            loss_times.extend(std::iter::repeat_n(pair[1].0, missed as usize));
+            if pair[1].0.saturating_sub(pair[0].0) * 2 > period_ns * 3 {
+                losses.joint_state_gaps += 1;
+                loss_times.push(pair[1].0);
+            }
+        }
+        let truths: Vec<&(u64, u64)> = self.truths.iter().filter(|(t, _)| in_window(*t)).collect();
+        losses.cell_overruns = sequence_gaps(truths.iter().map(|(_, sequence)| *sequence));
+        for pair in truths.windows(2) {
+            let skipped = pair[1].1.saturating_sub(pair[0].1 + 1);
+            loss_times.extend(std::iter::repeat_n(pair[1].0, skipped as usize));
+        }
+        let stalls = self.stall_coincidence(&loss_times, from_ns, to_ns);
         let bench_missed_setpoints = sequence_gaps(
             self.setpoint_counter
                 .iter()
@@ -329,7 +366,49 @@ impl Recorder {
             bench_missed_setpoints,
             stopped_or_faulted_cycles: stopped_or_faulted_cycles as u64,
             unapplied,
+            stalls,
         }
+    }
+}
+
+impl Recorder {
+    /// The rises of the steal counter in `[from_ns, to_ns)` against `loss_times`.
+    fn stall_coincidence(
+        &self,
+        loss_times: &[u64],
+        from_ns: u64,
+        to_ns: u64,
+    ) -> Option<StallCoincidence> {
+        if self.steal.len() < 2 || to_ns <= from_ns {
+            return None;
+        }
+        // The times the counter was seen to rise, each the first reading after the rise.
+        let rises: Vec<u64> = self
+            .steal
+            .windows(2)
+            .filter(|pair| pair[1].1 > pair[0].1)
+            .map(|pair| pair[1].0)
+            .collect();
+        let near = |t: u64| {
+            rises
+                .iter()
+                .any(|&rise| rise.abs_diff(t) <= STALL_MARGIN_NS)
+        };
+        // The part of the window within the margin of a rise (intervals merged in order).
+        let window = to_ns.min(u64::MAX / 2) - from_ns;
+        let mut covered = 0;
+        let mut end_of_last = from_ns;
+        for &rise in &rises {
+            let start = rise.saturating_sub(STALL_MARGIN_NS).max(end_of_last);
+            let end = (rise + STALL_MARGIN_NS).min(to_ns).max(start);
+            covered += end - start;
+            end_of_last = end_of_last.max(end);
+        }
+        Some(StallCoincidence {
+            losses: loss_times.len() as u64,
+            near_stolen_time: loss_times.iter().filter(|&&t| near(t)).count() as u64,
+            by_chance: covered as f64 / window as f64,
+        })
     }
 }
 
@@ -547,6 +626,42 @@ mod tests {
         assert_eq!(early.stopped_or_faulted_cycles, 0);
         assert_eq!(early.losses.driver_missed_cycles, 1);
         assert_eq!(early.losses.cell_overruns, 0);
+    }
+
+    #[test]
+    fn losses_are_matched_to_the_rises_of_the_steal_time() {
+        let mut recorder = Recorder::new();
+        for cycle in 0..20u64 {
+            // Driver misses at cycles 5, 10 and 15; the cell skipped deadlines 12 and 13.
+            recorder.on_joint_state(&JointState {
+                sample_time_ns: cycle * PERIOD,
+                bus: vservo_messages::BusStatistics {
+                    missed_cycles: cycle / 5,
+                    ..Default::default()
+                },
+                ..JointState::default()
+            });
+            let sequence = if cycle >= 12 { cycle + 2 } else { cycle };
+            recorder.on_truth(&SimTruth {
+                sequence,
+                time_ns: cycle * PERIOD,
+                ..SimTruth::default()
+            });
+            // One stolen tick, first seen at 118 ms.
+            recorder.on_steal(cycle * PERIOD + 8 * MS, if cycle >= 11 { 1 } else { 0 });
+        }
+        let stalls = recorder.summarise(0, 20 * PERIOD, PERIOD).stalls.unwrap();
+        // Within 30 ms of 118 ms: the miss at 100 ms and both overruns (120 ms), not 50 or
+        // 150 ms; the margin covers 88..148 ms of the 200 ms window.
+        assert_eq!(stalls.losses, 5);
+        assert_eq!(stalls.near_stolen_time, 3);
+        assert!((stalls.by_chance - 0.3).abs() < 1e-12, "{stalls:?}");
+        assert!(
+            Recorder::new()
+                .summarise(0, PERIOD, PERIOD)
+                .stalls
+                .is_none()
+        );
     }
 
     #[test]

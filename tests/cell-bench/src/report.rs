@@ -165,6 +165,19 @@ pub fn markdown(run: &RunReport) -> String {
              (steal time, `/proc/stat`): stalls of every process at once.\n"
         );
     }
+    if let Some(stalls) = s.stalls
+        && stalls.losses > 0
+    {
+        let _ = writeln!(
+            out,
+            "Of the {} missed cycles, {} lie within {} ms of a rise of the steal time; by \
+             chance alone {:.1} % of them would (the part of the window that close to a rise).\n",
+            stalls.losses,
+            stalls.near_stolen_time,
+            crate::record::STALL_MARGIN_NS / 1_000_000,
+            100.0 * stalls.by_chance
+        );
+    }
     let _ = writeln!(
         out,
         "Targets: end-to-end p99 ≤ 1 ms {} (p99 {} ms); no missed cycle in {} {} ({} missed). \
