@@ -71,7 +71,10 @@ pub struct BusStats {
     pub frames_sent: u64,
     pub frames_received: u64,
     pub send_errors: u64,
+    /// TPDOs that did not arrive within their cycle's window, counted per drive.
     pub missing_tpdos: u64,
+    /// Cycles in which at least one drive's TPDO did not arrive within the window.
+    pub incomplete_cycles: u64,
     /// TPDOs that arrived outside their SYNC's collection window.
     pub late_tpdos: u64,
     pub emergencies: u64,
@@ -612,6 +615,7 @@ impl<T: CanTransport> Master<T> {
             .config
             .cycles_for_ms(self.config.timeouts.transition_ms);
         let mut found = None;
+        let mut incomplete = false;
         for joint in 0..self.joints {
             let drive = &mut self.drives[joint];
             let cfg = &self.config.joints[joint];
@@ -619,6 +623,7 @@ impl<T: CanTransport> Master<T> {
                 drive.missing_tpdo_cycles = 0;
             } else {
                 self.stats.missing_tpdos += 1;
+                incomplete = true;
                 drive.missing_tpdo_cycles += 1;
             }
             let actual = cfg.to_rad(drive.actual);
@@ -676,6 +681,9 @@ impl<T: CanTransport> Master<T> {
                     reason,
                 });
             }
+        }
+        if incomplete {
+            self.stats.incomplete_cycles += 1;
         }
         if let Some(fault) = found {
             tracing::error!(?fault, "joint fault: quick-stopping all drives");

@@ -70,3 +70,8 @@ fn stale_stream_holds_then_stops() {
 fn quick_stop_by_controlword() {
     scenarios::quick_stop_by_controlword("crs-a255.toml", WINDOW_MS, bus());
 }
+
+#[test]
+fn late_answers_count_once_per_cycle() {
+    scenarios::late_answers_count_once_per_cycle("crs-a465.toml", 50, bus());
+}

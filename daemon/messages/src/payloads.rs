@@ -224,8 +224,11 @@ pub struct BusStatistics {
     pub frames_sent: u64,
     pub frames_received: u64,
     pub errors: u64,
-    /// Cycles whose exchange with the drives did not finish in time.
+    /// Cycles whose exchange with the drives did not finish in time: `overruns` plus the
+    /// cycles in which a drive's answer (TPDO) came too late.
     pub missed_cycles: u64,
+    /// Cycle deadlines skipped because a cycle ran late.
+    pub overruns: u64,
     /// 1 when the controller is bus-off.
     pub bus_off: u32,
     pub reserved: u32,

@@ -63,6 +63,9 @@ pub struct Losses {
     pub setpoints_not_applied: u64,
     /// Increase of the joint driver's `bus.missed_cycles` over the window.
     pub driver_missed_cycles: u64,
+    /// The part of `driver_missed_cycles` that were timer overruns (the rest: cycles in which
+    /// a drive answered late); not counted again in the total.
+    pub driver_overruns: u64,
     /// Joint states more than 1.5 periods apart (a bus cycle that published nothing).
     pub joint_state_gaps: u64,
     /// Gaps in the cell's truth sequence (the cell counts periods: a gap is a skipped deadline).
@@ -137,14 +140,23 @@ impl Summary {
     }
 }
 
+/// What the bench keeps of one joint state.
+#[derive(Debug, Clone, Copy)]
+struct StateTimes {
+    sample_ns: u64,
+    /// The driver's `bus.missed_cycles` and `bus.overruns` counters.
+    missed: u64,
+    overruns: u64,
+    stopped_or_faulted: bool,
+}
+
 /// Collects the streams of one run; [`summarise`](Self::summarise) evaluates a window.
 #[derive(Debug, Default)]
 pub struct Recorder {
     frames: BTreeMap<u64, FrameTimes>,
     /// (setpoint_sequence, publish time) in arrival order.
     setpoint_counter: Vec<(u64, u64)>,
-    /// (sample time, missed_cycles counter, stopped or faulted).
-    joint_states: Vec<(u64, u64, bool)>,
+    joint_states: Vec<StateTimes>,
     /// (truth time, sequence).
     truths: Vec<(u64, u64)>,
     /// (time, the VM's steal counter in ticks), sampled by the bench.
@@ -208,8 +220,12 @@ impl Recorder {
     pub fn on_joint_state(&mut self, state: &JointState) {
         let stopped = state.stream_state == JointStreamState::Stopped as u32
             || state.fault_bits.iter().any(|&bits| bits != 0);
-        self.joint_states
-            .push((state.sample_time_ns, state.bus.missed_cycles, stopped));
+        self.joint_states.push(StateTimes {
+            sample_ns: state.sample_time_ns,
+            missed: state.bus.missed_cycles,
+            overruns: state.bus.overruns,
+            stopped_or_faulted: stopped,
+        });
         if state.applied == Stamp::default() {
             return;
         }
@@ -328,21 +344,22 @@ impl Recorder {
             },
         });
 
-        let states: Vec<&(u64, u64, bool)> = self
+        let states: Vec<&StateTimes> = self
             .joint_states
             .iter()
-            .filter(|(t, _, _)| in_window(*t))
+            .filter(|s| in_window(s.sample_ns))
             .collect();
-        let stopped_or_faulted_cycles = states.iter().filter(|(_, _, stopped)| *stopped).count();
+        let stopped_or_faulted_cycles = states.iter().filter(|s| s.stopped_or_faulted).count();
         if let (Some(first), Some(last)) = (states.first(), states.last()) {
-            losses.driver_missed_cycles = last.1.saturating_sub(first.1);
+            losses.driver_missed_cycles = last.missed.saturating_sub(first.missed);
+            losses.driver_overruns = last.overruns.saturating_sub(first.overruns);
         }
         for pair in states.windows(2) {
-            let missed = pair[1].1.saturating_sub(pair[0].1);
-            loss_times.extend(std::iter::repeat_n(pair[1].0, missed as usize));
-            if pair[1].0.saturating_sub(pair[0].0) * 2 > period_ns * 3 {
+            let missed = pair[1].missed.saturating_sub(pair[0].missed);
+            loss_times.extend(std::iter::repeat_n(pair[1].sample_ns, missed as usize));
+            if pair[1].sample_ns.saturating_sub(pair[0].sample_ns) * 2 > period_ns * 3 {
                 losses.joint_state_gaps += 1;
-                loss_times.push(pair[1].0);
+                loss_times.push(pair[1].sample_ns);
             }
         }
         let truths: Vec<&(u64, u64)> = self.truths.iter().filter(|(t, _)| in_window(*t)).collect();

@@ -97,26 +97,39 @@ pub fn markdown(run: &RunReport) -> String {
     let l = &s.losses;
     let _ = writeln!(out, "| missed cycles | count |");
     let _ = writeln!(out, "|---|---:|");
+    let driver_late = l.driver_missed_cycles - l.driver_overruns.min(l.driver_missed_cycles);
     for (what, count) in [
-        ("frames skipped (sequence gaps)", l.frames_skipped),
+        (
+            "frames skipped (sequence gaps)",
+            l.frames_skipped.to_string(),
+        ),
         (
             "frames the tracker published nothing for",
-            l.frames_without_features,
+            l.frames_without_features.to_string(),
         ),
         (
             "features the controller published no set point for",
-            l.features_without_setpoint,
+            l.features_without_setpoint.to_string(),
         ),
         (
             "set points never applied (no joint state with their stamp)",
-            l.setpoints_not_applied,
+            l.setpoints_not_applied.to_string(),
         ),
-        ("joint driver `missed_cycles`", l.driver_missed_cycles),
+        (
+            "joint driver `missed_cycles` (timer overruns + cycles a drive answered late)",
+            format!(
+                "{} ({} + {driver_late})",
+                l.driver_missed_cycles, l.driver_overruns
+            ),
+        ),
         (
             "bus cycles without a joint state (> 1.5 periods apart)",
-            l.joint_state_gaps,
+            l.joint_state_gaps.to_string(),
         ),
-        ("cell overruns (truth sequence gaps)", l.cell_overruns),
+        (
+            "cell overruns (truth sequence gaps)",
+            l.cell_overruns.to_string(),
+        ),
     ] {
         let _ = writeln!(out, "| {what} | {count} |");
     }

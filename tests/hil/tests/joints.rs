@@ -51,6 +51,7 @@ on_vcan! {
     joints_drives_stop_without_master_on_vcan => drives_stop_when_the_master_falls_silent("crs-a465.toml");
     joints_quick_stop_by_controlword_on_vcan => quick_stop_by_controlword("crs-a255.toml");
     joints_apply_increments_in_full_on_vcan => a_stream_of_increments_is_applied_in_full("crs-a465.toml");
+    joints_count_late_answers_once_per_cycle_on_vcan => late_answers_count_once_per_cycle("crs-a465.toml");
 }
 
 #[test]

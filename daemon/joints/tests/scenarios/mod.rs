@@ -297,6 +297,34 @@ pub fn detects_injected_faults_and_recovers<T: CanTransport + Send + 'static>(
     }
 }
 
+/// Two drives silent for one cycle: two TPDOs missing, one cycle incomplete (what
+/// `JointState::bus.missed_cycles` counts), no fault yet (`missing_tpdo_cycles` is 2).
+pub fn late_answers_count_once_per_cycle<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let (cell, mut driver) = bring_up(config(config_name, window_ms), open);
+    for _ in 0..3 {
+        driver.cycle().unwrap();
+    }
+    let before = driver.states().bus;
+    assert_eq!((before.missing_tpdos, before.incomplete_cycles), (0, 0));
+    for joint in [1, 2] {
+        cell.drives.amplifiers[joint].inject(|i| i.tpdo_silent = true);
+    }
+    let states = *driver.cycle().unwrap();
+    assert_eq!(states.fault, None);
+    assert_eq!(states.bus.missing_tpdos, 2);
+    assert_eq!(states.bus.incomplete_cycles, 1);
+    for joint in [1, 2] {
+        cell.drives.amplifiers[joint].inject(|i| *i = Injection::default());
+    }
+    let states = *driver.cycle().unwrap();
+    assert_eq!(states.fault, None);
+    assert_eq!(states.bus.incomplete_cycles, 1);
+}
+
 /// Fault reset and re-enable, then a small move to prove the drives follow again.
 fn recover<T: CanTransport>(driver: &mut JointDriver<T>, cell: &Cell<T>) {
     driver.reset_faults();
