@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use vservo_cell_bench::cell_config::{self, CellConfigError, Overrides};
 use vservo_cell_bench::cpu::{self, CpuError, CpuTicks};
-use vservo_cell_bench::record::Recorder;
+use vservo_cell_bench::record::{PROBE_LATE_NS, Recorder};
 use vservo_cell_bench::report::{self, ProcessCpu, RunReport};
 use vservo_launcher::{LaunchError, LauncherConfig, Plan, StopFlag, UpOptions, start};
 use vservo_messages::iceoryx2::prelude::{IceoryxSend, ZeroCopySend};
@@ -89,6 +89,8 @@ enum BenchError {
     },
     #[error("the operator thread panicked")]
     OperatorPanicked,
+    #[error("a probe thread panicked")]
+    ProbePanicked,
 }
 
 #[derive(Debug, Clone)]
@@ -195,6 +197,43 @@ struct OperatorLog {
 /// Starts PBVS, then alternates the goal between the start pose and the seed goal every
 /// `every` until `done`; reports `start`'s outcome on `started` first. Its own node, so the
 /// recording loop never waits on a request.
+/// One thread per CPU, pinned to it, sleeping 1 ms at a time until `done`: the intervals in
+/// which it woke more than [`PROBE_LATE_NS`] late. When every probe is late at once, the
+/// whole VM stood still (docs/benchmarks.md).
+fn spawn_probes(done: &Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<Vec<(u64, u64)>>> {
+    const SLEEP: Duration = Duration::from_millis(1);
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (0..cpus)
+        .map(|cpu| {
+            let done = Arc::clone(done);
+            std::thread::spawn(move || {
+                // SAFETY: a zeroed cpu_set_t is empty; CPU_SET and sched_setaffinity get a
+                // valid set of its own size, for this thread (pid 0).
+                unsafe {
+                    let mut set: libc::cpu_set_t = std::mem::zeroed();
+                    libc::CPU_SET(cpu, &mut set);
+                    libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+                }
+                let mut gaps = Vec::with_capacity(1024);
+                let mut slept_at = monotonic_now_ns();
+                while !done.load(Ordering::Relaxed) {
+                    std::thread::sleep(SLEEP);
+                    let woke = monotonic_now_ns();
+                    let due = slept_at + SLEEP.as_nanos() as u64;
+                    if woke > due + PROBE_LATE_NS {
+                        gaps.push((due, woke));
+                    }
+                    slept_at = woke;
+                }
+                gaps
+            })
+        })
+        .collect()
+}
+
+/// How long the bench lets the stack run before `start`.
+const STACK_SETTLE: Duration = Duration::from_secs(1);
+
 fn operate(
     namespace: &str,
     every: Duration,
@@ -207,8 +246,12 @@ fn operate(
     let client = services.operator()?.client()?;
     let mut start_request = request(OperatorCommand::Start);
     start_request.law = LawCode::Pbvs as u32;
-    // The tracker needs a few frames to acquire after the stack is up: the controller
-    // refuses `start` until it has a recent, tracked frame.
+    // An operator starts a stack that is up, not one still acquiring its first frame: the
+    // acquisition takes a few periods and leaves the next two or three frames queued, whose
+    // set points then come 0.1 ms apart and share a bus cycle — start-up, not the 100 Hz
+    // loop this measures (docs/benchmarks.md, session 6). The controller refuses `start`
+    // until it has a recent, tracked frame anyway.
+    std::thread::sleep(STACK_SETTLE);
     let patience = Instant::now() + Duration::from_secs(5);
     let mut response = client.call(start_request, timeout)?;
     while response.accepted == 0 && Instant::now() < patience {
@@ -387,7 +430,7 @@ fn measure(
         done.store(true, Ordering::SeqCst);
         operator.join().map_err(|_| BenchError::OperatorPanicked)?
     };
-    match started_rx.recv_timeout(Duration::from_secs(5)) {
+    match started_rx.recv_timeout(STACK_SETTLE + Duration::from_secs(6)) {
         Ok(Ok(())) => {}
         Ok(Err(error)) => return Err(error),
         Err(_) => {
@@ -411,6 +454,8 @@ fn measure(
         }
         std::thread::sleep(Duration::from_millis(1));
     };
+    let probes_done = Arc::new(AtomicBool::new(false));
+    let probes = spawn_probes(&probes_done);
     let window_ns = (options.seconds * 1e9) as u64;
     let window_end_ns = window_start_ns + window_ns;
     let pids = stack.pids();
@@ -449,6 +494,10 @@ fn measure(
             eprintln!("cell-bench [{label}]: {left} s left");
         }
         std::thread::sleep(Duration::from_millis(1));
+    }
+    probes_done.store(true, Ordering::Relaxed);
+    for probe in probes {
+        recorder.on_probe(probe.join().map_err(|_| BenchError::ProbePanicked)?);
     }
     let log = finish_operator(operator)?;
     let ((after, bench_after), elapsed) = match cpu_after {

@@ -116,22 +116,80 @@ pub struct Summary {
     pub stopped_or_faulted_cycles: u64,
     /// Every frame counted in `losses.setpoints_not_applied`.
     pub unapplied: Vec<Unapplied>,
-    /// Whether the losses coincide with the hypervisor's stalls (`None`: no steal samples).
-    pub stalls: Option<StallCoincidence>,
+    /// Whether the losses coincide with rises of the VM's steal time (`None`: no samples).
+    pub near_steal: Option<Coincidence>,
+    /// Stalls of the whole VM in the window: every probe thread (one per CPU) late at once.
+    pub vm_stalls: Vec<(u64, u64)>,
+    /// Whether the losses coincide with those stalls (`None`: no probes ran).
+    pub near_vm_stall: Option<Coincidence>,
 }
 
-/// How many lost cycles lie within [`STALL_MARGIN_NS`] of a rise of the VM's steal time, and
-/// how many would by chance: the part of the window that margin around the rises covers.
+/// How many lost cycles lie within [`STALL_MARGIN_NS`] of some events, and how many would by
+/// chance: the part of the window that margin around the events covers.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StallCoincidence {
+pub struct Coincidence {
     pub losses: u64,
-    pub near_stolen_time: u64,
+    pub near: u64,
     pub by_chance: f64,
 }
 
-/// A loss this close to a rise of the steal counter counts as on a stall: the counter moves in
-/// whole ticks (4–10 ms), read by the bench every few ms, itself stalled with the rest.
+/// A loss this close to a stall counts as on it: a stall delays what follows by up to a few
+/// cycles, and the steal counter moves in whole ticks (4–10 ms), read every millisecond or so
+/// by the bench, which is itself stalled with the rest.
 pub const STALL_MARGIN_NS: u64 = 30_000_000;
+
+/// A probe thread later than this after its 1 ms sleep was stalled.
+pub const PROBE_LATE_NS: u64 = 5_000_000;
+
+/// `loss_times` against `events` (intervals, ns) within `[from_ns, to_ns)`.
+fn coincidence(loss_times: &[u64], events: &[(u64, u64)], from_ns: u64, to_ns: u64) -> Coincidence {
+    let near = |t: u64| {
+        events
+            .iter()
+            .any(|&(start, end)| t + STALL_MARGIN_NS >= start && t <= end + STALL_MARGIN_NS)
+    };
+    // The part of the window within the margin of an event (in time order, merged).
+    let mut sorted = events.to_vec();
+    sorted.sort_unstable();
+    let window = to_ns.min(u64::MAX / 2).saturating_sub(from_ns).max(1);
+    let mut covered = 0;
+    let mut end_of_last = from_ns;
+    for (start, end) in sorted {
+        let start = start
+            .saturating_sub(STALL_MARGIN_NS)
+            .max(end_of_last)
+            .max(from_ns);
+        let end = (end + STALL_MARGIN_NS).min(to_ns).max(start);
+        covered += end - start;
+        end_of_last = end_of_last.max(end);
+    }
+    Coincidence {
+        losses: loss_times.len() as u64,
+        near: loss_times.iter().filter(|&&t| near(t)).count() as u64,
+        by_chance: covered as f64 / window as f64,
+    }
+}
+
+/// The intervals in which every probe was stalled at once: the intersections of one gap per
+/// probe (each probe's gaps in time order).
+fn all_stalled(probes: &[Vec<(u64, u64)>]) -> Vec<(u64, u64)> {
+    let Some((first, rest)) = probes.split_first() else {
+        return Vec::new();
+    };
+    let mut common = first.clone();
+    for gaps in rest {
+        common = common
+            .iter()
+            .flat_map(|&(a0, a1)| {
+                gaps.iter().filter_map(move |&(b0, b1)| {
+                    let (start, end) = (a0.max(b0), a1.min(b1));
+                    (end > start).then_some((start, end))
+                })
+            })
+            .collect();
+    }
+    common
+}
 
 impl Summary {
     /// Capture → CAN write.
@@ -161,6 +219,9 @@ pub struct Recorder {
     truths: Vec<(u64, u64)>,
     /// (time, the VM's steal counter in ticks), sampled by the bench.
     steal: Vec<(u64, u64)>,
+    /// Per probe thread (one per CPU): the intervals it overslept its 1 ms sleep by more than
+    /// [`PROBE_LATE_NS`].
+    probes: Vec<Vec<(u64, u64)>>,
     /// First CAN-write time per applied frame whose set point the bench had not read yet
     /// (it reads the streams in turn: a joint state can come out before its set point).
     early_writes: BTreeMap<u64, u64>,
@@ -180,6 +241,7 @@ impl Recorder {
             truths: Vec::with_capacity(cycles),
             early_writes: BTreeMap::new(),
             steal: Vec::with_capacity(cycles),
+            probes: Vec::new(),
         }
     }
 
@@ -245,6 +307,11 @@ impl Recorder {
 
     pub fn on_truth(&mut self, truth: &SimTruth) {
         self.truths.push((truth.time_ns, truth.sequence));
+    }
+
+    /// The late wake-ups of one probe thread over the run: (slept at, woke at), ns.
+    pub fn on_probe(&mut self, gaps: Vec<(u64, u64)>) {
+        self.probes.push(gaps);
     }
 
     /// The VM's steal counter (`cpu::read_steal`) read at `time_ns`.
@@ -368,7 +435,22 @@ impl Recorder {
             let skipped = pair[1].1.saturating_sub(pair[0].1 + 1);
             loss_times.extend(std::iter::repeat_n(pair[1].0, skipped as usize));
         }
-        let stalls = self.stall_coincidence(&loss_times, from_ns, to_ns);
+        let near_steal = (self.steal.len() >= 2).then(|| {
+            // The first reading after each rise of the counter.
+            let rises: Vec<(u64, u64)> = self
+                .steal
+                .windows(2)
+                .filter(|pair| pair[1].1 > pair[0].1)
+                .map(|pair| (pair[1].0, pair[1].0))
+                .collect();
+            coincidence(&loss_times, &rises, from_ns, to_ns)
+        });
+        let vm_stalls: Vec<(u64, u64)> = all_stalled(&self.probes)
+            .into_iter()
+            .filter(|&(start, end)| end > from_ns && start < to_ns)
+            .collect();
+        let near_vm_stall =
+            (!self.probes.is_empty()).then(|| coincidence(&loss_times, &vm_stalls, from_ns, to_ns));
         let bench_missed_setpoints = sequence_gaps(
             self.setpoint_counter
                 .iter()
@@ -383,49 +465,10 @@ impl Recorder {
             bench_missed_setpoints,
             stopped_or_faulted_cycles: stopped_or_faulted_cycles as u64,
             unapplied,
-            stalls,
+            near_steal,
+            vm_stalls,
+            near_vm_stall,
         }
-    }
-}
-
-impl Recorder {
-    /// The rises of the steal counter in `[from_ns, to_ns)` against `loss_times`.
-    fn stall_coincidence(
-        &self,
-        loss_times: &[u64],
-        from_ns: u64,
-        to_ns: u64,
-    ) -> Option<StallCoincidence> {
-        if self.steal.len() < 2 || to_ns <= from_ns {
-            return None;
-        }
-        // The times the counter was seen to rise, each the first reading after the rise.
-        let rises: Vec<u64> = self
-            .steal
-            .windows(2)
-            .filter(|pair| pair[1].1 > pair[0].1)
-            .map(|pair| pair[1].0)
-            .collect();
-        let near = |t: u64| {
-            rises
-                .iter()
-                .any(|&rise| rise.abs_diff(t) <= STALL_MARGIN_NS)
-        };
-        // The part of the window within the margin of a rise (intervals merged in order).
-        let window = to_ns.min(u64::MAX / 2) - from_ns;
-        let mut covered = 0;
-        let mut end_of_last = from_ns;
-        for &rise in &rises {
-            let start = rise.saturating_sub(STALL_MARGIN_NS).max(end_of_last);
-            let end = (rise + STALL_MARGIN_NS).min(to_ns).max(start);
-            covered += end - start;
-            end_of_last = end_of_last.max(end);
-        }
-        Some(StallCoincidence {
-            losses: loss_times.len() as u64,
-            near_stolen_time: loss_times.iter().filter(|&&t| near(t)).count() as u64,
-            by_chance: covered as f64 / window as f64,
-        })
     }
 }
 
@@ -667,16 +710,27 @@ mod tests {
             // One stolen tick, first seen at 118 ms.
             recorder.on_steal(cycle * PERIOD + 8 * MS, if cycle >= 11 { 1 } else { 0 });
         }
-        let stalls = recorder.summarise(0, 20 * PERIOD, PERIOD).stalls.unwrap();
+        // Two probes late together from 153 to 160 ms (one 150..160, the other 153..170),
+        // each alone elsewhere.
+        recorder.on_probe(vec![(20 * MS, 27 * MS), (150 * MS, 160 * MS)]);
+        recorder.on_probe(vec![(153 * MS, 170 * MS), (190 * MS, 196 * MS)]);
+        let summary = recorder.summarise(0, 20 * PERIOD, PERIOD);
         // Within 30 ms of 118 ms: the miss at 100 ms and both overruns (120 ms), not 50 or
         // 150 ms; the margin covers 88..148 ms of the 200 ms window.
-        assert_eq!(stalls.losses, 5);
-        assert_eq!(stalls.near_stolen_time, 3);
-        assert!((stalls.by_chance - 0.3).abs() < 1e-12, "{stalls:?}");
+        let steal = summary.near_steal.unwrap();
+        assert_eq!(steal.losses, 5);
+        assert_eq!(steal.near, 3);
+        assert!((steal.by_chance - 0.3).abs() < 1e-12, "{steal:?}");
+        // The common stall 153..160 ms: within 30 ms only the miss at 150 ms (the overruns at
+        // 120 ms are 33 ms before it); the margin covers 123..190 ms.
+        assert_eq!(summary.vm_stalls, vec![(153 * MS, 160 * MS)]);
+        let vm = summary.near_vm_stall.unwrap();
+        assert_eq!(vm.near, 1);
+        assert!((vm.by_chance - 67.0 / 200.0).abs() < 1e-12, "{vm:?}");
         assert!(
             Recorder::new()
                 .summarise(0, PERIOD, PERIOD)
-                .stalls
+                .near_steal
                 .is_none()
         );
     }

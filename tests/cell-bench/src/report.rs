@@ -178,17 +178,33 @@ pub fn markdown(run: &RunReport) -> String {
              (steal time, `/proc/stat`): stalls of every process at once.\n"
         );
     }
-    if let Some(stalls) = s.stalls
-        && stalls.losses > 0
+    if let Some(vm) = s.near_vm_stall {
+        let longest = s.vm_stalls.iter().map(|(a, b)| b - a).max().unwrap_or(0);
+        let _ = writeln!(
+            out,
+            "Stalls of the whole VM (one probe thread per CPU sleeping 1 ms, all of them more \
+             than {} ms late at once): {} in the window, the longest {}. Of the {} missed \
+             cycles, {} lie within {} ms of one; by chance alone {:.1} % of them would.\n",
+            crate::record::PROBE_LATE_NS / 1_000_000,
+            s.vm_stalls.len(),
+            ms(longest),
+            vm.losses,
+            vm.near,
+            crate::record::STALL_MARGIN_NS / 1_000_000,
+            100.0 * vm.by_chance
+        );
+    }
+    if let Some(steal) = s.near_steal
+        && steal.losses > 0
     {
         let _ = writeln!(
             out,
             "Of the {} missed cycles, {} lie within {} ms of a rise of the steal time; by \
-             chance alone {:.1} % of them would (the part of the window that close to a rise).\n",
-            stalls.losses,
-            stalls.near_stolen_time,
+             chance alone {:.1} % of them would.\n",
+            steal.losses,
+            steal.near,
             crate::record::STALL_MARGIN_NS / 1_000_000,
-            100.0 * stalls.by_chance
+            100.0 * steal.by_chance
         );
     }
     let _ = writeln!(
