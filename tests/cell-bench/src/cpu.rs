@@ -66,8 +66,9 @@ pub fn read_ticks(pid: Option<u32>) -> Result<CpuTicks, CpuError> {
 }
 
 /// Steal time (field 8 of the `cpu` line of `/proc/stat`, clock ticks summed over the CPUs):
-/// time the hypervisor ran something else while this VM's vCPUs wanted to run. It stalls
-/// every process of the cell at once, whatever its scheduling.
+/// time the hypervisor ran something else while this VM's vCPUs wanted to run, as the guest
+/// accounts it (on this Firecracker VM the stalls that cost cycles do not show in it: the
+/// bench's probes find those).
 pub fn parse_steal(proc_stat: &str) -> Result<u64, &'static str> {
     let line = proc_stat
         .lines()

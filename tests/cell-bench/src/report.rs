@@ -175,7 +175,7 @@ pub fn markdown(run: &RunReport) -> String {
         let _ = writeln!(
             out,
             "The hypervisor stole {stolen:.0} ms of CPU from this VM over the window \
-             (steal time, `/proc/stat`): stalls of every process at once.\n"
+             (steal time, `/proc/stat`).\n"
         );
     }
     if let Some(vm) = s.near_vm_stall {
