@@ -99,8 +99,8 @@ pub struct StreamConfig {
     pub stale_cycles: u32,
     /// Further time without a set point before a controlled stop that needs a resume.
     pub stop_after_ms: u64,
-    /// While the stream takes set points, a set point's arrival runs the cycle at once (SYNC follows
-    /// the camera) instead of waiting for the free-running timer; `false`: timer only.
+    /// While the stream takes set points, a set point's arrival runs the cycle at once (SYNC
+    /// follows the camera) instead of waiting for the free-running timer; `false`: timer only.
     #[serde(default = "default_frame_synchronous")]
     pub frame_synchronous: bool,
     /// How long after `last SYNC + cycle` the timer runs the cycle when no set point came
