@@ -245,10 +245,13 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
         STEADY,
     );
     assert!(quantile(&latencies, 0.5) < period / 4, "{latencies:?}");
-    // The session's first set point has a cycle of its own, at once.
+    // The session's first set point has a cycle of its own (the loop above found its state),
+    // at once or, if the waiting stream's timer cycle came just before it, at the minimum
+    // spacing after that one; before the next set point either way.
     let first = first_state_of(1).unwrap();
     assert!(
-        first.write_time_ns - published[1] < period / 4 && first.write_time_ns < published[2],
+        first.write_time_ns - published[1] < spacing + period / 4
+            && first.write_time_ns < published[2],
         "the first set point was written {:.3} ms after it was published",
         ms(first.write_time_ns - published[1])
     );
