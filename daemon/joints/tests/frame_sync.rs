@@ -21,11 +21,9 @@ use vservo_joints::config::JointsConfig;
 use vservo_joints::driver::JointDriver;
 use vservo_joints::master::Master;
 use vservo_joints::process::run_driver;
+use vservo_joints_rig::Controller;
 use vservo_math::robot::JointLag;
-use vservo_messages::{
-    JointSetpoint, JointState, JointStreamState, Services, Shutdown, Stamp, monotonic_now_ns,
-    open_node,
-};
+use vservo_messages::{JointStreamState, Services, Shutdown, monotonic_now_ns, open_node};
 use vservo_sim::amplifier::cell::SimulatedJoints;
 
 const STEADY: u64 = 60;
@@ -128,70 +126,51 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
         (stats, *driver.states())
     });
 
-    let (node, _) = open_node("frame-sync-controller").unwrap();
-    let services = Services::new(&node, &namespace);
-    let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
-    let states = services.joint_states().unwrap().inlet().unwrap();
-    let mut received: Vec<JointState> = Vec::new();
-    let collect = |received: &mut Vec<JointState>| {
-        while let Some(sample) = states.subscriber.receive().unwrap() {
-            received.push(*sample.payload());
-        }
-    };
+    let mut controller = Controller::open("frame-sync-controller", &namespace, PATIENCE);
     let start = Instant::now();
-    while received.is_empty() {
+    while controller.received.is_empty() {
         assert!(start.elapsed() < PATIENCE, "no joint state");
         std::thread::sleep(Duration::from_millis(2));
-        collect(&mut received);
+        controller.collect();
     }
-    let initial_positions = received[0].positions;
+    let initial_positions = controller.received[0].positions;
 
     // Publish times by sequence (index 0 unused).
     let mut published = vec![0u64; (STEADY + BURST + 1) as usize];
-    let publish = |sequence: u64, published: &mut Vec<u64>| {
-        let now = monotonic_now_ns();
-        let mut set_point = JointSetpoint {
-            stamp: Stamp {
-                sequence,
-                capture_time_ns: now,
-            },
-            setpoint_sequence: sequence,
-            publish_time_ns: now,
-            count: joints as u32,
-            ..JointSetpoint::default()
-        };
-        set_point.increments[..joints].fill(INCREMENT_RAD);
-        set_points.send_copy(set_point).unwrap();
-        published[sequence as usize] = now;
+    let mut publish = |controller: &Controller, sequence: u64| {
+        published[sequence as usize] = controller.publish((0, 0), sequence, joints, INCREMENT_RAD);
     };
 
     // (a) A steady period at a phase unrelated to the driver's timer (3.7 ms after now).
     let mut next = monotonic_now_ns() + 3_700_000;
     for sequence in 1..=STEADY {
         clock.sleep_until_ns(next);
-        publish(sequence, &mut published);
+        publish(&controller, sequence);
         next += period;
-        collect(&mut received);
+        controller.collect();
     }
     // (b) A burst: BURST set points within a fraction of the minimum spacing, one period on.
     clock.sleep_until_ns(next);
     for sequence in STEADY + 1..=STEADY + BURST {
-        publish(sequence, &mut published);
+        publish(&controller, sequence);
         clock.sleep_until_ns(monotonic_now_ns() + spacing / (4 * BURST));
-        collect(&mut received);
+        controller.collect();
     }
     // (c) Silence: the timer takes over; hold, then the controlled stop.
     let start = Instant::now();
-    while received.last().map(|s| s.stream_state) != Some(JointStreamState::Stopped as u32) {
+    while controller.received.last().map(|s| s.stream_state)
+        != Some(JointStreamState::Stopped as u32)
+    {
         assert!(start.elapsed() < PATIENCE, "the stream never stopped");
         std::thread::sleep(Duration::from_millis(5));
-        collect(&mut received);
+        controller.collect();
     }
-    let stop_seen = received.len();
-    while received.len() < stop_seen + 5 {
+    let stop_seen = controller.received.len();
+    while controller.received.len() < stop_seen + 5 {
         std::thread::sleep(Duration::from_millis(5));
-        collect(&mut received);
+        controller.collect();
     }
+    let received = std::mem::take(&mut controller.received);
     shutdown.request();
     let (stats, final_states) = runner.join().unwrap();
     done.store(true, Ordering::SeqCst);

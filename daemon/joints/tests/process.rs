@@ -211,8 +211,8 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     let mut published = vec![0u64; STEADY as usize + 1];
     for sequence in 1..=STEADY {
         vservo_joints::clock::Clock::sleep_until_ns(&clock, next);
-        published[sequence as usize] = monotonic_now_ns();
-        controller.publish((0, 0), sequence, JOINTS, INCREMENT_RAD / 5.0);
+        published[sequence as usize] =
+            controller.publish((0, 0), sequence, JOINTS, INCREMENT_RAD / 5.0);
         next += period;
         controller.collect();
     }

@@ -101,8 +101,14 @@ impl Controller {
     }
 
     /// Publishes set point `sequence` of `session` (0: none), `increment` on each of the
-    /// first `joints` joints.
-    pub fn publish(&self, session: (u32, u64), sequence: u64, joints: usize, increment: f64) {
+    /// first `joints` joints; returns its publish (and capture) time.
+    pub fn publish(
+        &self,
+        session: (u32, u64),
+        sequence: u64,
+        joints: usize,
+        increment: f64,
+    ) -> u64 {
         let now = monotonic_now_ns();
         let mut set_point = JointSetpoint {
             stamp: Stamp {
@@ -118,6 +124,7 @@ impl Controller {
         };
         set_point.increments[..joints].fill(increment);
         self.set_points.send_copy(set_point).unwrap();
+        now
     }
 }
 
