@@ -430,10 +430,13 @@ impl Recorder {
             }
         }
         let truths: Vec<&(u64, u64)> = self.truths.iter().filter(|(t, _)| in_window(*t)).collect();
-        losses.cell_overruns = sequence_gaps(truths.iter().map(|(_, sequence)| *sequence));
-        for pair in truths.windows(2) {
-            let skipped = pair[1].1.saturating_sub(pair[0].1 + 1);
-            loss_times.extend(std::iter::repeat_n(pair[1].0, skipped as usize));
+        // As `sequence_gaps` counts them (a repeat or step back skips nothing), with their times.
+        let mut newest: Option<u64> = None;
+        for &&(time_ns, sequence) in &truths {
+            let skipped = newest.map_or(0, |n| sequence.saturating_sub(n + 1));
+            losses.cell_overruns += skipped;
+            loss_times.extend(std::iter::repeat_n(time_ns, skipped as usize));
+            newest = Some(newest.map_or(sequence, |n| n.max(sequence)));
         }
         let near_steal = (self.steal.len() >= 2).then(|| {
             // The first reading after each rise of the counter.
@@ -649,8 +652,9 @@ mod tests {
         assert_eq!(summary.end_to_end().max_ns, 11 * MS);
     }
 
-    #[test]
-    fn driver_counters_and_cell_overruns_count_within_the_window_only() {
+    /// 20 cycles of joint states and truths: driver misses at cycles 5, 10 and 15, the cell's
+    /// deadlines 12 and 13 skipped; `each_cycle` adds more per cycle.
+    fn misses_and_overruns(mut each_cycle: impl FnMut(&mut Recorder, u64)) -> Recorder {
         let mut recorder = Recorder::new();
         for cycle in 0..20u64 {
             recorder.on_joint_state(&JointState {
@@ -661,14 +665,20 @@ mod tests {
                 },
                 ..JointState::default()
             });
-            // The cell skipped its deadlines 12 and 13.
             let sequence = if cycle >= 12 { cycle + 2 } else { cycle };
             recorder.on_truth(&SimTruth {
                 sequence,
                 time_ns: cycle * PERIOD,
                 ..SimTruth::default()
             });
+            each_cycle(&mut recorder, cycle);
         }
+        recorder
+    }
+
+    #[test]
+    fn driver_counters_and_cell_overruns_count_within_the_window_only() {
+        let mut recorder = misses_and_overruns(|_, _| {});
         recorder.on_joint_state(&JointState {
             sample_time_ns: 20 * PERIOD,
             stream_state: JointStreamState::Stopped as u32,
@@ -690,26 +700,10 @@ mod tests {
 
     #[test]
     fn losses_are_matched_to_the_rises_of_the_steal_time() {
-        let mut recorder = Recorder::new();
-        for cycle in 0..20u64 {
-            // Driver misses at cycles 5, 10 and 15; the cell skipped deadlines 12 and 13.
-            recorder.on_joint_state(&JointState {
-                sample_time_ns: cycle * PERIOD,
-                bus: vservo_messages::BusStatistics {
-                    missed_cycles: cycle / 5,
-                    ..Default::default()
-                },
-                ..JointState::default()
-            });
-            let sequence = if cycle >= 12 { cycle + 2 } else { cycle };
-            recorder.on_truth(&SimTruth {
-                sequence,
-                time_ns: cycle * PERIOD,
-                ..SimTruth::default()
-            });
-            // One stolen tick, first seen at 118 ms.
+        // One stolen tick, first seen at 118 ms.
+        let mut recorder = misses_and_overruns(|recorder, cycle| {
             recorder.on_steal(cycle * PERIOD + 8 * MS, if cycle >= 11 { 1 } else { 0 });
-        }
+        });
         // Two probes late together from 153 to 160 ms (one 150..160, the other 153..170),
         // each alone elsewhere.
         recorder.on_probe(vec![(20 * MS, 27 * MS), (150 * MS, 160 * MS)]);

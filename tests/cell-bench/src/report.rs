@@ -97,7 +97,7 @@ pub fn markdown(run: &RunReport) -> String {
     let l = &s.losses;
     let _ = writeln!(out, "| missed cycles | count |");
     let _ = writeln!(out, "|---|---:|");
-    let driver_late = l.driver_missed_cycles - l.driver_overruns.min(l.driver_missed_cycles);
+    let driver_late = l.driver_missed_cycles.saturating_sub(l.driver_overruns);
     for (what, count) in [
         (
             "frames skipped (sequence gaps)",
