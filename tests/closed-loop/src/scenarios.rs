@@ -210,7 +210,6 @@ pub enum KillEvent {
 #[derive(Debug, Clone, PartialEq)]
 pub struct KillAndRestart {
     pub killed: Instant,
-    pub old_pid: u32,
     pub new_pid: u32,
     /// The last set point received before the joint driver held, and its first Holding and
     /// first Stopped states after the kill.
@@ -316,7 +315,6 @@ pub fn kill_and_restart(
     let settled = cell.converge(&goal, resumed, timeout, "convergence after the restart")?;
     Ok(KillAndRestart {
         killed,
-        old_pid,
         new_pid,
         last_set_point,
         holding,

@@ -140,13 +140,11 @@ pub struct Stream {
     pub settle_states: usize,
 }
 
-/// What [`follow_hold_stop`] saw: the first state, and the states at the stop and after the
-/// ignored set point.
+/// What [`follow_hold_stop`] saw: the first state, and the state at the stop.
 #[derive(Debug, Clone, Copy)]
 pub struct StreamRun {
     pub first: JointState,
     pub at_stop: JointState,
-    pub ignored: JointState,
 }
 
 fn stream_state(state: &JointState) -> Option<JointStreamState> {
@@ -241,11 +239,7 @@ pub fn follow_hold_stop(controller: &mut Controller, stream: &Stream) -> StreamR
             "joint {joint} moved after the stop"
         );
     }
-    StreamRun {
-        first,
-        at_stop,
-        ignored,
-    }
+    StreamRun { first, at_stop }
 }
 
 /// The processes a test started, killed (SIGKILL) if they are still running when it ends.
