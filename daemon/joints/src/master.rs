@@ -64,6 +64,24 @@ pub struct Fault {
     pub reason: FaultReason,
 }
 
+/// Frames read after the TPDO window closed, at most: what was already queued (a bus that
+/// keeps them coming cannot hold the cycle).
+const MAX_READ_AFTER_WINDOW: usize = 4 * MAX_JOINTS;
+
+/// Joints as a bit set, shown as their indices ("1, 4").
+struct JointSet(u32);
+
+impl std::fmt::Display for JointSet {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut separator = "";
+        for joint in (0..u32::BITS).filter(|j| self.0 & 1 << j != 0) {
+            write!(f, "{separator}{joint}")?;
+            separator = ", ";
+        }
+        Ok(())
+    }
+}
+
 /// Counters of the bus traffic and the cycle.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct BusStats {
@@ -172,6 +190,8 @@ pub struct Master<T: CanTransport> {
     cycle: u64,
     next_heartbeat_ns: u64,
     last_sync_ns: u64,
+    /// How long the last TPDO collection took (for the log line of an incomplete cycle).
+    last_collect: Duration,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -211,6 +231,7 @@ impl<T: CanTransport> Master<T> {
             cycle: 0,
             next_heartbeat_ns: now,
             last_sync_ns: 0,
+            last_collect: Duration::ZERO,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -593,17 +614,27 @@ impl<T: CanTransport> Master<T> {
             drive.tpdo_seen = false;
         }
         let window = Duration::from_millis(self.config.timeouts.tpdo_window_ms);
-        let deadline = Instant::now() + window;
+        let start = Instant::now();
+        let deadline = start + window;
+        let mut read_after_window = 0;
         while !self.drives[..self.joints].iter().all(|d| d.tpdo_seen) {
+            // Once the window is over, only what is already queued is read (`receive` with a
+            // zero time-out): an answer that came in time but found this thread descheduled
+            // still counts — the master's lateness is not the drive's.
             let remaining = deadline.saturating_duration_since(Instant::now());
             if remaining.is_zero() {
+                if read_after_window == MAX_READ_AFTER_WINDOW {
+                    break;
+                }
+                read_after_window += 1;
+            }
+            let Some(frame) = self.bus.receive(remaining)? else {
                 break;
-            }
-            if let Some(frame) = self.bus.receive(remaining)? {
-                self.stats.frames_received += 1;
-                self.observe(&frame, true);
-            }
+            };
+            self.stats.frames_received += 1;
+            self.observe(&frame, true);
         }
+        self.last_collect = start.elapsed();
         Ok(())
     }
 
@@ -684,6 +715,19 @@ impl<T: CanTransport> Master<T> {
         }
         if incomplete {
             self.stats.incomplete_cycles += 1;
+            let missing = self.drives[..self.joints]
+                .iter()
+                .enumerate()
+                .filter(|(_, d)| !d.tpdo_seen)
+                .fold(0u32, |mask, (joint, _)| mask | 1 << joint);
+            // Rare by design; the line (which formats, so allocates) is its only cost.
+            tracing::warn!(
+                cycle = self.cycle,
+                joints = %JointSet(missing),
+                window_ms = self.config.timeouts.tpdo_window_ms,
+                collected_for_ms = self.last_collect.as_secs_f64() * 1e3,
+                "bus cycle incomplete: no TPDO within the window"
+            );
         }
         if let Some(fault) = found {
             tracing::error!(?fault, "joint fault: quick-stopping all drives");

@@ -75,3 +75,8 @@ fn quick_stop_by_controlword() {
 fn late_answers_count_once_per_cycle() {
     scenarios::late_answers_count_once_per_cycle("crs-a465.toml", 50, bus());
 }
+
+#[test]
+fn answers_queued_while_the_master_stalled_count() {
+    scenarios::answers_queued_while_the_master_stalled_count("crs-a465.toml", 50, bus());
+}

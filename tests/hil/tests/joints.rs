@@ -52,6 +52,7 @@ on_vcan! {
     joints_quick_stop_by_controlword_on_vcan => quick_stop_by_controlword("crs-a255.toml");
     joints_apply_increments_in_full_on_vcan => a_stream_of_increments_is_applied_in_full("crs-a465.toml");
     joints_count_late_answers_once_per_cycle_on_vcan => late_answers_count_once_per_cycle("crs-a465.toml");
+    joints_count_answers_queued_while_the_master_stalled_on_vcan => answers_queued_while_the_master_stalled_count("crs-a465.toml");
 }
 
 #[test]

@@ -9,9 +9,10 @@
 
 use std::path::Path;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use vservo_can::{CanError, CanTransport};
+use vservo_can::{CanError, CanFrame, CanTransport};
 use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::{Clock, ManualClock};
 use vservo_joints::config::JointsConfig;
@@ -323,6 +324,76 @@ pub fn late_answers_count_once_per_cycle<T: CanTransport + Send + 'static>(
     let states = *driver.cycle().unwrap();
     assert_eq!(states.fault, None);
     assert_eq!(states.bus.incomplete_cycles, 1);
+}
+
+/// The master's endpoint, made to stall on demand: with `stall` set, its next wait sleeps
+/// through the whole time-out (the master's thread descheduled for the TPDO window) and then
+/// returns what is queued.
+struct StallingEndpoint<T> {
+    inner: T,
+    stall: Arc<AtomicBool>,
+}
+
+impl<T: CanTransport> CanTransport for StallingEndpoint<T> {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        self.inner.send(frame)
+    }
+
+    fn receive(&mut self, timeout: Duration) -> Result<Option<CanFrame>, CanError> {
+        if !timeout.is_zero() && self.stall.swap(false, Ordering::SeqCst) {
+            std::thread::sleep(timeout + Duration::from_millis(5));
+            return self.inner.receive(Duration::ZERO);
+        }
+        self.inner.receive(timeout)
+    }
+}
+
+/// The master stalled through a whole TPDO window while every drive answered: the answers
+/// queued in time count, the cycle is complete (the master's lateness is not the drives').
+/// A drive that really is silent is still missing, once, when the master stalls.
+pub fn answers_queued_while_the_master_stalled_count<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let (cell, bus) = spawn_cell(config(config_name, window_ms), open, |_| {
+        Injection::default()
+    });
+    let stall = Arc::new(AtomicBool::new(false));
+    let bus = StallingEndpoint {
+        inner: bus,
+        stall: stall.clone(),
+    };
+    let master = Master::bring_up(cell.config.clone(), bus, Box::new(cell.clock.clone())).unwrap();
+    let mut driver = JointDriver::new(master);
+    for _ in 0..3 {
+        driver.cycle().unwrap();
+    }
+    let before = driver.states().bus;
+    assert_eq!((before.missing_tpdos, before.incomplete_cycles), (0, 0));
+
+    stall.store(true, Ordering::SeqCst);
+    let states = *driver.cycle().unwrap();
+    assert!(!stall.load(Ordering::SeqCst), "the master did not stall");
+    assert_eq!(states.fault, None);
+    assert_eq!(
+        (states.bus.missing_tpdos, states.bus.incomplete_cycles),
+        (0, 0),
+        "answers queued during the stall were judged late: {:?}",
+        states.bus
+    );
+
+    cell.drives.amplifiers[1].inject(|i| i.tpdo_silent = true);
+    stall.store(true, Ordering::SeqCst);
+    let states = *driver.cycle().unwrap();
+    assert!(!stall.load(Ordering::SeqCst), "the master did not stall");
+    assert_eq!(
+        (states.bus.missing_tpdos, states.bus.incomplete_cycles),
+        (1, 1),
+        "{:?}",
+        states.bus
+    );
+    assert_eq!(states.fault, None);
 }
 
 /// Fault reset and re-enable, then a small move to prove the drives follow again.
