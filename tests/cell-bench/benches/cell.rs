@@ -97,6 +97,9 @@ enum BenchError {
 struct Options {
     seconds: f64,
     realtime: bool,
+    /// SCHED_FIFO for the simulated cell alone (its drives stand in for amplifiers, which
+    /// have CPUs of their own), in every run.
+    cell_realtime: bool,
     retarget_every: Duration,
 }
 
@@ -110,6 +113,7 @@ fn parse_options() -> Result<Options, BenchError> {
     let mut options = Options {
         seconds: 60.0,
         realtime: std::env::var("VSERVO_BENCH_REALTIME").is_ok_and(|v| v == "1"),
+        cell_realtime: std::env::var("VSERVO_BENCH_CELL_REALTIME").is_ok_and(|v| v == "1"),
         retarget_every: Duration::from_secs(4),
     };
     if let Ok(text) = std::env::var("VSERVO_BENCH_SECONDS") {
@@ -130,10 +134,11 @@ fn parse_options() -> Result<Options, BenchError> {
                 options.retarget_every = Duration::from_secs_f64(every);
             }
             "--realtime" => options.realtime = true,
+            "--cell-realtime" => options.cell_realtime = true,
             other => {
                 return Err(BenchError::Usage(format!(
                     "unknown argument {other:?} (options: --seconds N, --realtime, \
-                     --retarget-every S)"
+                     --cell-realtime, --retarget-every S)"
                 )));
             }
         }
@@ -194,13 +199,14 @@ struct OperatorLog {
     final_state: String,
 }
 
-/// Starts PBVS, then alternates the goal between the start pose and the seed goal every
-/// `every` until `done`; reports `start`'s outcome on `started` first. Its own node, so the
-/// recording loop never waits on a request.
+/// A probe's late wake-ups (slept at, woke at; ns) and whether it ran SCHED_FIFO.
+type ProbeRun = (Vec<(u64, u64)>, bool);
+
 /// One thread per CPU, pinned to it, sleeping 1 ms at a time until `done`: the intervals in
 /// which it woke more than [`PROBE_LATE_NS`] late. When every probe is late at once, the
-/// whole VM stood still (docs/benchmarks.md).
-fn spawn_probes(done: &Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<Vec<(u64, u64)>>> {
+/// whole VM stood still (docs/benchmarks.md). Each runs SCHED_FIFO 99 where permitted, so
+/// that only its CPU not running can make it late; the flag says whether it did.
+fn spawn_probes(done: &Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<ProbeRun>> {
     const SLEEP: Duration = Duration::from_millis(1);
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     (0..cpus)
@@ -214,6 +220,10 @@ fn spawn_probes(done: &Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<Vec<(u64,
                     libc::CPU_SET(cpu, &mut set);
                     libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
                 }
+                let param = libc::sched_param { sched_priority: 99 };
+                // SAFETY: a valid sched_param, for this thread (pid 0).
+                let realtime =
+                    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
                 let mut gaps = Vec::with_capacity(1024);
                 let mut slept_at = monotonic_now_ns();
                 while !done.load(Ordering::Relaxed) {
@@ -225,7 +235,7 @@ fn spawn_probes(done: &Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<Vec<(u64,
                     }
                     slept_at = woke;
                 }
-                gaps
+                (gaps, realtime)
             })
         })
         .collect()
@@ -234,6 +244,9 @@ fn spawn_probes(done: &Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<Vec<(u64,
 /// How long the bench lets the stack run before `start`.
 const STACK_SETTLE: Duration = Duration::from_secs(1);
 
+/// Starts PBVS, then alternates the goal between the start pose and the seed goal every
+/// `every` until `done`; reports `start`'s outcome on `started` first. Its own node, so the
+/// recording loop never waits on a request.
 fn operate(
     namespace: &str,
     every: Duration,
@@ -496,8 +509,11 @@ fn measure(
         std::thread::sleep(Duration::from_millis(1));
     }
     probes_done.store(true, Ordering::Relaxed);
+    let mut probes_realtime = true;
     for probe in probes {
-        recorder.on_probe(probe.join().map_err(|_| BenchError::ProbePanicked)?);
+        let (gaps, realtime) = probe.join().map_err(|_| BenchError::ProbePanicked)?;
+        recorder.on_probe(gaps);
+        probes_realtime &= realtime;
     }
     let log = finish_operator(operator)?;
     let ((after, bench_after), elapsed) = match cpu_after {
@@ -540,6 +556,7 @@ fn measure(
         retargets_refused: log.refused,
         final_state: log.final_state,
         stolen_ms,
+        probes_realtime,
     })
 }
 
@@ -573,7 +590,12 @@ fn run() -> Result<(), BenchError> {
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
 
-    let mut runs = vec![run_once("normal scheduling", "n", &options, &[])?];
+    let cell_only: &[(&str, u32)] = if options.cell_realtime {
+        &REALTIME_PRIORITIES[..1]
+    } else {
+        &[]
+    };
+    let mut runs = vec![run_once("normal scheduling", "n", &options, cell_only)?];
     if options.realtime {
         runs.push(run_once(
             "SCHED_FIFO",

@@ -122,6 +122,10 @@ pub struct Summary {
     pub vm_stalls: Vec<(u64, u64)>,
     /// Whether the losses coincide with those stalls (`None`: no probes ran).
     pub near_vm_stall: Option<Coincidence>,
+    /// Stalls of any one CPU in the window: a probe thread late (its CPU did not run it).
+    pub cpu_stalls: Vec<(u64, u64)>,
+    /// Whether the losses coincide with those (`None`: no probes ran).
+    pub near_cpu_stall: Option<Coincidence>,
 }
 
 /// How many lost cycles lie within [`STALL_MARGIN_NS`] of some events, and how many would by
@@ -454,6 +458,16 @@ impl Recorder {
             .collect();
         let near_vm_stall =
             (!self.probes.is_empty()).then(|| coincidence(&loss_times, &vm_stalls, from_ns, to_ns));
+        let mut cpu_stalls: Vec<(u64, u64)> = self
+            .probes
+            .iter()
+            .flatten()
+            .copied()
+            .filter(|&(start, end)| end > from_ns && start < to_ns)
+            .collect();
+        cpu_stalls.sort_unstable();
+        let near_cpu_stall = (!self.probes.is_empty())
+            .then(|| coincidence(&loss_times, &cpu_stalls, from_ns, to_ns));
         let bench_missed_setpoints = sequence_gaps(
             self.setpoint_counter
                 .iter()
@@ -471,6 +485,8 @@ impl Recorder {
             near_steal,
             vm_stalls,
             near_vm_stall,
+            cpu_stalls,
+            near_cpu_stall,
         }
     }
 }
@@ -721,6 +737,14 @@ mod tests {
         let vm = summary.near_vm_stall.unwrap();
         assert_eq!(vm.near, 1);
         assert!((vm.by_chance - 67.0 / 200.0).abs() < 1e-12, "{vm:?}");
+        // Any one probe late: 20..27, 150..160, 153..170, 190..196 ms, in time order. Within
+        // 30 ms: the misses at 50 and 150 ms and the overruns at 120 ms; the margin covers
+        // 0..57 and 120..200 ms.
+        assert_eq!(summary.cpu_stalls.len(), 4);
+        assert_eq!(summary.cpu_stalls[0], (20 * MS, 27 * MS));
+        let cpu = summary.near_cpu_stall.unwrap();
+        assert_eq!(cpu.near, 4, "{cpu:?}");
+        assert!((cpu.by_chance - 137.0 / 200.0).abs() < 1e-12, "{cpu:?}");
         assert!(
             Recorder::new()
                 .summarise(0, PERIOD, PERIOD)

@@ -33,6 +33,8 @@ pub struct RunReport {
     /// CPU time the hypervisor stole from this VM over the window (all CPUs), ms; `None`
     /// where `/proc/stat` has no steal figure.
     pub stolen_ms: Option<f64>,
+    /// Whether every probe thread ran SCHED_FIFO (see [`crate::record::PROBE_LATE_NS`]).
+    pub probes_realtime: bool,
 }
 
 impl RunReport {
@@ -183,7 +185,7 @@ pub fn markdown(run: &RunReport) -> String {
         let _ = writeln!(
             out,
             "Stalls of the whole VM (one probe thread per CPU sleeping 1 ms, all of them more \
-             than {} ms late at once): {} in the window, the longest {}. Of the {} missed \
+             than {} ms late at once): {} in the window, the longest {} ms. Of the {} missed \
              cycles, {} lie within {} ms of one; by chance alone {:.1} % of them would.\n",
             crate::record::PROBE_LATE_NS / 1_000_000,
             s.vm_stalls.len(),
@@ -192,6 +194,27 @@ pub fn markdown(run: &RunReport) -> String {
             vm.near,
             crate::record::STALL_MARGIN_NS / 1_000_000,
             100.0 * vm.by_chance
+        );
+    }
+    if let Some(cpu) = s.near_cpu_stall {
+        let longest = s.cpu_stalls.iter().map(|(a, b)| b - a).max().unwrap_or(0);
+        let _ = writeln!(
+            out,
+            "Stalls of one CPU (its probe more than {} ms late{}): {} in the window, the \
+             longest {} ms. Of the {} missed cycles, {} lie within {} ms of one; by chance alone \
+             {:.1} % of them would.\n",
+            crate::record::PROBE_LATE_NS / 1_000_000,
+            if run.probes_realtime {
+                "; the probes run SCHED_FIFO 99, so only a CPU that did not run delays one"
+            } else {
+                "; the probes run at normal scheduling, so a busy CPU can delay one too"
+            },
+            s.cpu_stalls.len(),
+            ms(longest),
+            cpu.losses,
+            cpu.near,
+            crate::record::STALL_MARGIN_NS / 1_000_000,
+            100.0 * cpu.by_chance
         );
     }
     if let Some(steal) = s.near_steal
@@ -332,6 +355,7 @@ mod tests {
             retargets_refused: 0,
             final_state: "servoing".into(),
             stolen_ms: Some(170.0),
+            probes_realtime: true,
         }
     }
 
