@@ -8,7 +8,9 @@
 //!
 //! Options (or environment): `--seconds N` (`VSERVO_BENCH_SECONDS`, default 60),
 //! `--realtime` (`VSERVO_BENCH_REALTIME=1`: a second run with SCHED_FIFO priorities, compared
-//! with the first), `--retarget-every S` (default 4).
+//! with the first), `--cell-realtime` (SCHED_FIFO for the simulated cell alone),
+//! `--machine-only` (only the CPU probes, nothing of the cell: the machine's own stalls),
+//! `--retarget-every S` (default 4).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -100,6 +102,8 @@ struct Options {
     /// SCHED_FIFO for the simulated cell alone (its drives stand in for amplifiers, which
     /// have CPUs of their own), in every run.
     cell_realtime: bool,
+    /// Only the probes, with nothing of the cell running: how often the machine stalls.
+    machine_only: bool,
     retarget_every: Duration,
 }
 
@@ -114,6 +118,7 @@ fn parse_options() -> Result<Options, BenchError> {
         seconds: 60.0,
         realtime: std::env::var("VSERVO_BENCH_REALTIME").is_ok_and(|v| v == "1"),
         cell_realtime: std::env::var("VSERVO_BENCH_CELL_REALTIME").is_ok_and(|v| v == "1"),
+        machine_only: false,
         retarget_every: Duration::from_secs(4),
     };
     if let Ok(text) = std::env::var("VSERVO_BENCH_SECONDS") {
@@ -135,10 +140,11 @@ fn parse_options() -> Result<Options, BenchError> {
             }
             "--realtime" => options.realtime = true,
             "--cell-realtime" => options.cell_realtime = true,
+            "--machine-only" => options.machine_only = true,
             other => {
                 return Err(BenchError::Usage(format!(
                     "unknown argument {other:?} (options: --seconds N, --realtime, \
-                     --cell-realtime, --retarget-every S)"
+                     --cell-realtime, --machine-only, --retarget-every S)"
                 )));
             }
         }
@@ -570,8 +576,37 @@ fn command_output(program: &str, args: &[&str]) -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
+/// The probes alone for `seconds`: the machine's own stalls, before judging the cell on it.
+fn measure_machine(seconds: f64) -> Result<String, BenchError> {
+    let done = Arc::new(AtomicBool::new(false));
+    let probes = spawn_probes(&done);
+    eprintln!("cell-bench [machine only]: probing the CPUs for {seconds:.0} s");
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    done.store(true, Ordering::Relaxed);
+    let mut gaps = Vec::with_capacity(probes.len());
+    let mut realtime = true;
+    for probe in probes {
+        let (late, fifo) = probe.join().map_err(|_| BenchError::ProbePanicked)?;
+        gaps.push(late);
+        realtime &= fifo;
+    }
+    Ok(report::machine_markdown(seconds, &gaps, realtime))
+}
+
 fn run() -> Result<(), BenchError> {
     let options = parse_options()?;
+    if options.machine_only {
+        let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+        let text = measure_machine(options.seconds)?;
+        println!(
+            "\nLoad average before: {}.\n\n{text}",
+            load.split_whitespace()
+                .take(3)
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+        return Ok(());
+    }
     let bin_dir = release_dir();
     check_binaries(&bin_dir)?;
     let root = workspace_root();

@@ -176,7 +176,7 @@ fn coincidence(loss_times: &[u64], events: &[(u64, u64)], from_ns: u64, to_ns: u
 
 /// The intervals in which every probe was stalled at once: the intersections of one gap per
 /// probe (each probe's gaps in time order).
-fn all_stalled(probes: &[Vec<(u64, u64)>]) -> Vec<(u64, u64)> {
+pub fn all_stalled(probes: &[Vec<(u64, u64)>]) -> Vec<(u64, u64)> {
     let Some((first, rest)) = probes.split_first() else {
         return Vec::new();
     };

@@ -304,6 +304,41 @@ pub fn comparison_markdown(first: &RunReport, second: &RunReport) -> String {
     out
 }
 
+/// The machine alone (`--machine-only`): each probe's late wake-ups over `seconds` with
+/// nothing of the cell running, and the stalls of every CPU at once.
+pub fn machine_markdown(seconds: f64, probes: &[Vec<(u64, u64)>], realtime: bool) -> String {
+    let longest = |gaps: &[(u64, u64)]| gaps.iter().map(|(a, b)| b - a).max().unwrap_or(0);
+    let per_minute = |count: usize| count as f64 * 60.0 / seconds.max(f64::MIN_POSITIVE);
+    let mut out = format!(
+        "#### The machine alone: {seconds:.0} s, one probe thread per CPU sleeping 1 ms ({})\n\n\
+         | CPU | late by more than {} ms | per minute | longest (ms) |\n|---|---:|---:|---:|\n",
+        if realtime {
+            "SCHED_FIFO 99: a late probe's CPU did not run"
+        } else {
+            "normal scheduling: a busy CPU can delay a probe too"
+        },
+        crate::record::PROBE_LATE_NS / 1_000_000,
+    );
+    for (cpu, gaps) in probes.iter().enumerate() {
+        let _ = writeln!(
+            out,
+            "| {cpu} | {} | {:.1} | {} |",
+            gaps.len(),
+            per_minute(gaps.len()),
+            ms(longest(gaps))
+        );
+    }
+    let all = crate::record::all_stalled(probes);
+    let _ = writeln!(
+        out,
+        "| all at once | {} | {:.1} | {} |",
+        all.len(),
+        per_minute(all.len()),
+        ms(longest(&all))
+    );
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -357,6 +392,20 @@ mod tests {
             stolen_ms: Some(170.0),
             probes_realtime: true,
         }
+    }
+
+    #[test]
+    fn the_machine_table_counts_each_cpu_and_the_common_stalls() {
+        const MS: u64 = 1_000_000;
+        let probes = vec![
+            vec![(10 * MS, 17 * MS), (100 * MS, 130 * MS)],
+            vec![(120 * MS, 126 * MS)],
+        ];
+        let text = machine_markdown(30.0, &probes, true);
+        assert!(text.contains("| 0 | 2 | 4.0 | 30.000 |"), "{text}");
+        assert!(text.contains("| 1 | 1 | 2.0 | 6.000 |"), "{text}");
+        assert!(text.contains("| all at once | 1 | 2.0 | 6.000 |"), "{text}");
+        assert!(text.contains("SCHED_FIFO 99"));
     }
 
     #[test]
