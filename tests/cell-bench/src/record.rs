@@ -126,6 +126,33 @@ pub struct Summary {
     pub cpu_stalls: Vec<(u64, u64)>,
     /// Whether the losses coincide with those (`None`: no probes ran).
     pub near_cpu_stall: Option<Coincidence>,
+    /// Every lost cycle, in time order.
+    pub misses: Vec<Miss>,
+}
+
+/// One lost cycle: when, where, and the stall of one CPU nearest to it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Miss {
+    /// When, from the window's start.
+    pub into_window_ns: u64,
+    pub what: &'static str,
+    /// (how far from it, ns: 0 within it; its length, ns); `None` without stalls.
+    pub nearest_cpu_stall: Option<(u64, u64)>,
+}
+
+/// The interval of `events` nearest to `t`: (distance, length).
+fn nearest(t: u64, events: &[(u64, u64)]) -> Option<(u64, u64)> {
+    events
+        .iter()
+        .map(|&(start, end)| {
+            let distance = if t < start {
+                start - t
+            } else {
+                t.saturating_sub(end)
+            };
+            (distance, end - start)
+        })
+        .min()
 }
 
 /// How many lost cycles lie within [`STALL_MARGIN_NS`] of some events, and how many would by
@@ -342,8 +369,8 @@ impl Recorder {
             .map(|(&sequence, f)| (sequence, f))
             .collect();
         let mut losses = Losses::default();
-        // When each lost cycle was lost, whichever stage lost it.
-        let mut loss_times = Vec::new();
+        // When each lost cycle was lost, and where.
+        let mut lost: Vec<(u64, &'static str)> = Vec::new();
         let expected_frames = match (frames.first(), frames.last()) {
             (Some((first, _)), Some((last, _))) => last - first + 1,
             _ => 0,
@@ -351,7 +378,10 @@ impl Recorder {
         losses.frames_skipped = expected_frames - frames.len() as u64;
         for pair in frames.windows(2) {
             let skipped = pair[1].0 - pair[0].0 - 1;
-            loss_times.extend(std::iter::repeat_n(pair[1].1.capture_ns, skipped as usize));
+            lost.extend(std::iter::repeat_n(
+                (pair[1].1.capture_ns, "frame skipped"),
+                skipped as usize,
+            ));
         }
 
         let mut from_capture: [Vec<u64>; 4] = Default::default();
@@ -363,13 +393,13 @@ impl Recorder {
             let ends = frame.stage_ends();
             if frame.features_publish_ns.is_none() {
                 losses.frames_without_features += 1;
-                loss_times.push(frame.capture_ns);
+                lost.push((frame.capture_ns, "no features"));
             } else if frame.setpoint_publish_ns.is_none() {
                 losses.features_without_setpoint += 1;
-                loss_times.push(frame.capture_ns);
+                lost.push((frame.capture_ns, "no set point"));
             } else if frame.can_write_ns.is_none() {
                 losses.setpoints_not_applied += 1;
-                loss_times.push(frame.capture_ns);
+                lost.push((frame.capture_ns, "set point merged"));
                 let setpoint_ns = frame.setpoint_publish_ns;
                 let neighbour = |at: Option<usize>| {
                     at.and_then(|i| frames.get(i))
@@ -426,11 +456,19 @@ impl Recorder {
             losses.driver_overruns = last.overruns.saturating_sub(first.overruns);
         }
         for pair in states.windows(2) {
+            let overruns = pair[1].overruns.saturating_sub(pair[0].overruns);
             let missed = pair[1].missed.saturating_sub(pair[0].missed);
-            loss_times.extend(std::iter::repeat_n(pair[1].sample_ns, missed as usize));
+            lost.extend(std::iter::repeat_n(
+                (pair[1].sample_ns, "bus timer overrun"),
+                overruns.min(missed) as usize,
+            ));
+            lost.extend(std::iter::repeat_n(
+                (pair[1].sample_ns, "drive answered late"),
+                missed.saturating_sub(overruns) as usize,
+            ));
             if pair[1].sample_ns.saturating_sub(pair[0].sample_ns) * 2 > period_ns * 3 {
                 losses.joint_state_gaps += 1;
-                loss_times.push(pair[1].sample_ns);
+                lost.push((pair[1].sample_ns, "joint state gap"));
             }
         }
         let truths: Vec<&(u64, u64)> = self.truths.iter().filter(|(t, _)| in_window(*t)).collect();
@@ -439,9 +477,14 @@ impl Recorder {
         for &&(time_ns, sequence) in &truths {
             let skipped = newest.map_or(0, |n| sequence.saturating_sub(n + 1));
             losses.cell_overruns += skipped;
-            loss_times.extend(std::iter::repeat_n(time_ns, skipped as usize));
+            lost.extend(std::iter::repeat_n(
+                (time_ns, "cell overrun"),
+                skipped as usize,
+            ));
             newest = Some(newest.map_or(sequence, |n| n.max(sequence)));
         }
+        lost.sort_unstable();
+        let loss_times: Vec<u64> = lost.iter().map(|(t, _)| *t).collect();
         let near_steal = (self.steal.len() >= 2).then(|| {
             // The first reading after each rise of the counter.
             let rises: Vec<(u64, u64)> = self
@@ -468,6 +511,14 @@ impl Recorder {
         cpu_stalls.sort_unstable();
         let near_cpu_stall = (!self.probes.is_empty())
             .then(|| coincidence(&loss_times, &cpu_stalls, from_ns, to_ns));
+        let misses = lost
+            .iter()
+            .map(|&(time_ns, what)| Miss {
+                into_window_ns: time_ns.saturating_sub(from_ns),
+                what,
+                nearest_cpu_stall: nearest(time_ns, &cpu_stalls),
+            })
+            .collect();
         let bench_missed_setpoints = sequence_gaps(
             self.setpoint_counter
                 .iter()
@@ -487,6 +538,7 @@ impl Recorder {
             near_vm_stall,
             cpu_stalls,
             near_cpu_stall,
+            misses,
         }
     }
 }
@@ -745,6 +797,22 @@ mod tests {
         let cpu = summary.near_cpu_stall.unwrap();
         assert_eq!(cpu.near, 4, "{cpu:?}");
         assert!((cpu.by_chance - 137.0 / 200.0).abs() < 1e-12, "{cpu:?}");
+        // Each miss, in time order, with the nearest of those stalls.
+        let misses: Vec<_> = summary
+            .misses
+            .iter()
+            .map(|m| (m.into_window_ns / MS, m.what, m.nearest_cpu_stall))
+            .collect();
+        assert_eq!(
+            misses,
+            vec![
+                (50, "drive answered late", Some((23 * MS, 7 * MS))),
+                (100, "drive answered late", Some((50 * MS, 10 * MS))),
+                (120, "cell overrun", Some((30 * MS, 10 * MS))),
+                (120, "cell overrun", Some((30 * MS, 10 * MS))),
+                (150, "drive answered late", Some((0, 10 * MS))),
+            ]
+        );
         assert!(
             Recorder::new()
                 .summarise(0, PERIOD, PERIOD)

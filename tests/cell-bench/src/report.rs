@@ -217,6 +217,26 @@ pub fn markdown(run: &RunReport) -> String {
             100.0 * cpu.by_chance
         );
     }
+    if s.near_cpu_stall.is_some() && !s.misses.is_empty() {
+        out.push_str(
+            "| missed cycle at (s into the window) | where | nearest stall of one CPU: how far (ms) | its length (ms) |\n\
+             |---:|---|---:|---:|\n",
+        );
+        for miss in &s.misses {
+            let (far, length) = miss
+                .nearest_cpu_stall
+                .map_or(("–".to_owned(), "–".to_owned()), |(far, length)| {
+                    (ms(far), ms(length))
+                });
+            let _ = writeln!(
+                out,
+                "| {:.3} | {} | {far} | {length} |",
+                miss.into_window_ns as f64 * 1e-9,
+                miss.what
+            );
+        }
+        out.push('\n');
+    }
     if let Some(steal) = s.near_steal
         && steal.losses > 0
     {
