@@ -98,6 +98,82 @@ pub struct BusStats {
     pub emergencies: u64,
     /// Cycle deadlines skipped because a cycle ran late.
     pub overruns: u64,
+    /// How long every drive took to answer a SYNC, over the complete cycles.
+    pub answers: AnswerTimes,
+}
+
+/// Width of one bucket of [`AnswerTimes`].
+const ANSWER_BUCKET_NS: u64 = 250_000;
+/// Buckets of [`AnswerTimes`]: 250 µs each up to 10 ms, the last one open-ended.
+const ANSWER_BUCKETS: usize = 41;
+
+/// A histogram of the time from SYNC to the last drive's TPDO (fixed buckets, so recording
+/// never allocates): how much of the TPDO window the drives use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AnswerTimes {
+    counts: [u64; ANSWER_BUCKETS],
+    max_ns: u64,
+}
+
+impl Default for AnswerTimes {
+    fn default() -> Self {
+        Self {
+            counts: [0; ANSWER_BUCKETS],
+            max_ns: 0,
+        }
+    }
+}
+
+impl AnswerTimes {
+    pub fn record(&mut self, elapsed: Duration) {
+        let ns = u64::try_from(elapsed.as_nanos()).unwrap_or(u64::MAX);
+        let bucket = usize::try_from(ns / ANSWER_BUCKET_NS)
+            .map_or(ANSWER_BUCKETS - 1, |b| b.min(ANSWER_BUCKETS - 1));
+        self.counts[bucket] += 1;
+        self.max_ns = self.max_ns.max(ns);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.counts.iter().sum()
+    }
+
+    /// The upper edge of the bucket holding the `q` quantile (nearest rank), at most the
+    /// maximum; `None` before the first record.
+    pub fn quantile(&self, q: f64) -> Option<Duration> {
+        let count = self.count();
+        if count == 0 {
+            return None;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        let bucket = self.counts.iter().position(|&c| {
+            seen += c;
+            seen >= rank
+        })?;
+        if bucket == ANSWER_BUCKETS - 1 {
+            return Some(self.max());
+        }
+        let edge = (bucket as u64 + 1) * ANSWER_BUCKET_NS;
+        Some(Duration::from_nanos(edge.min(self.max_ns)))
+    }
+
+    pub fn max(&self) -> Duration {
+        Duration::from_nanos(self.max_ns)
+    }
+}
+
+impl std::fmt::Display for AnswerTimes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ms = |d: Option<Duration>| d.map_or(f64::NAN, |d| d.as_secs_f64() * 1e3);
+        write!(
+            f,
+            "p50 <= {:.2} ms, p99 <= {:.2} ms, max {:.2} ms over {} cycles",
+            ms(self.quantile(0.5)),
+            ms(self.quantile(0.99)),
+            self.max().as_secs_f64() * 1e3,
+            self.count()
+        )
+    }
 }
 
 /// The motion asked of the joints for one cycle.
@@ -635,6 +711,9 @@ impl<T: CanTransport> Master<T> {
             self.observe(&frame, true);
         }
         self.last_collect = start.elapsed();
+        if self.drives[..self.joints].iter().all(|d| d.tpdo_seen) {
+            self.stats.answers.record(self.last_collect);
+        }
         Ok(())
     }
 
@@ -806,5 +885,29 @@ impl<T: CanTransport> Master<T> {
 
     pub fn statusword(&self, joint: usize) -> u16 {
         self.drives[joint].statusword
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn answer_times_give_bucket_edges_capped_by_the_maximum() {
+        let mut times = AnswerTimes::default();
+        assert_eq!(times.quantile(0.5), None);
+        for us in [100, 200, 300, 400, 1_100] {
+            times.record(Duration::from_micros(us));
+        }
+        times.record(Duration::from_millis(30));
+        assert_eq!(times.count(), 6);
+        // Ranks 3 of 6: the third is 300 µs, in the bucket 250..500 µs.
+        assert_eq!(times.quantile(0.5), Some(Duration::from_micros(500)));
+        // The 30 ms answer is in the open last bucket: its edge is capped by the maximum.
+        assert_eq!(times.quantile(0.99), Some(Duration::from_millis(30)));
+        assert_eq!(times.max(), Duration::from_millis(30));
+        let mut small = AnswerTimes::default();
+        small.record(Duration::from_micros(120));
+        assert_eq!(small.quantile(1.0), Some(Duration::from_micros(120)));
     }
 }

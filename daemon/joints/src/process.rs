@@ -69,14 +69,16 @@ pub struct RunStats {
     pub triggered: u64,
     /// Cycles of the controlled stop at shutdown.
     pub stop_cycles: u64,
+    /// The drives' answer times over the run (SYNC to the last TPDO).
+    pub answers: crate::master::AnswerTimes,
 }
 
 impl std::fmt::Display for RunStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "cycles={} triggered={} received={} merged={} stop_cycles={}",
-            self.cycles, self.triggered, self.received, self.merged, self.stop_cycles
+            "cycles={} triggered={} received={} merged={} stop_cycles={}; drives answered {}",
+            self.cycles, self.triggered, self.received, self.merged, self.stop_cycles, self.answers
         )
     }
 }
@@ -362,6 +364,7 @@ pub fn run_driver<T: CanTransport>(
                 if !still {
                     tracing::warn!("joints still moving after {stop_bound} stop cycles");
                 }
+                stats.answers = driver.master().stats().answers;
                 return Ok(stats);
             }
         }
