@@ -60,12 +60,15 @@ fn checked(program: &str, args: &[&str]) {
     );
 }
 
-/// Removes the users, the group and the directory, also when the test fails.
+/// Removes the users, the group, the directory and the shared memory under the test's
+/// iceoryx2 prefix (its global management segment outlives every node), also when the test
+/// fails.
 struct Cleanup {
     users: Vec<String>,
     group: String,
     directory: PathBuf,
     remove_etc_vservo: bool,
+    shm_prefix: String,
 }
 
 impl Drop for Cleanup {
@@ -77,6 +80,19 @@ impl Drop for Cleanup {
         let _ = std::fs::remove_dir_all(&self.directory);
         if self.remove_etc_vservo {
             let _ = std::fs::remove_dir("/etc/vservo");
+        }
+        for entry in std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            if entry
+                .file_name()
+                .to_string_lossy()
+                .starts_with(&self.shm_prefix)
+            {
+                let _ = std::fs::remove_file(entry.path());
+            }
         }
     }
 }
@@ -108,6 +124,7 @@ fn vservoctl_works_for_the_group_and_refuses_everyone_else() {
         group: group.clone(),
         directory: directory.clone(),
         remove_etc_vservo,
+        shm_prefix: format!("{tag}_"),
     };
     checked("groupadd", &["--system", &group]);
     for (user, groups) in [
