@@ -3,7 +3,7 @@
 
 use std::fmt::Write;
 
-use crate::record::Summary;
+use crate::record::{Coincidence, Summary};
 
 /// The issue's targets.
 pub const END_TO_END_P99_TARGET_NS: u64 = 1_000_000;
@@ -180,41 +180,31 @@ pub fn markdown(run: &RunReport) -> String {
              (steal time, `/proc/stat`).\n"
         );
     }
+    let late_ms = crate::record::PROBE_LATE_NS / 1_000_000;
     if let Some(vm) = s.near_vm_stall {
-        let longest = s.vm_stalls.iter().map(|(a, b)| b - a).max().unwrap_or(0);
-        let _ = writeln!(
-            out,
-            "Stalls of the whole VM (one probe thread per CPU sleeping 1 ms, all of them more \
-             than {} ms late at once): {} in the window, the longest {} ms. Of the {} missed \
-             cycles, {} lie within {} ms of one; by chance alone {:.1} % of them would.\n",
-            crate::record::PROBE_LATE_NS / 1_000_000,
-            s.vm_stalls.len(),
-            ms(longest),
-            vm.losses,
-            vm.near,
-            crate::record::STALL_MARGIN_NS / 1_000_000,
-            100.0 * vm.by_chance
+        stall_line(
+            &mut out,
+            &format!(
+                "Stalls of the whole VM (one probe thread per CPU sleeping 1 ms, all of them \
+                 more than {late_ms} ms late at once)"
+            ),
+            &s.vm_stalls,
+            vm,
         );
     }
     if let Some(cpu) = s.near_cpu_stall {
-        let longest = s.cpu_stalls.iter().map(|(a, b)| b - a).max().unwrap_or(0);
-        let _ = writeln!(
-            out,
-            "Stalls of one CPU (its probe more than {} ms late{}): {} in the window, the \
-             longest {} ms. Of the {} missed cycles, {} lie within {} ms of one; by chance alone \
-             {:.1} % of them would.\n",
-            crate::record::PROBE_LATE_NS / 1_000_000,
-            if run.probes_realtime {
-                "; the probes run SCHED_FIFO 99, so only a CPU that did not run delays one"
-            } else {
-                "; the probes run at normal scheduling, so a busy CPU can delay one too"
-            },
-            s.cpu_stalls.len(),
-            ms(longest),
-            cpu.losses,
-            cpu.near,
-            crate::record::STALL_MARGIN_NS / 1_000_000,
-            100.0 * cpu.by_chance
+        stall_line(
+            &mut out,
+            &format!(
+                "Stalls of one CPU (its probe more than {late_ms} ms late{})",
+                if run.probes_realtime {
+                    "; the probes run SCHED_FIFO 99, so only a CPU that did not run delays one"
+                } else {
+                    "; the probes run at normal scheduling, so a busy CPU can delay one too"
+                }
+            ),
+            &s.cpu_stalls,
+            cpu,
         );
     }
     if s.near_cpu_stall.is_some() && !s.misses.is_empty() {
@@ -322,6 +312,22 @@ pub fn comparison_markdown(first: &RunReport, second: &RunReport) -> String {
         ratio(first.total_cpu_percent(), second.total_cpu_percent())
     );
     out
+}
+
+/// One kind of stall: how many, the longest, and the missed cycles near them.
+fn stall_line(out: &mut String, what: &str, stalls: &[(u64, u64)], near: Coincidence) {
+    let longest = stalls.iter().map(|(a, b)| b - a).max().unwrap_or(0);
+    let _ = writeln!(
+        out,
+        "{what}: {} in the window, the longest {} ms. Of the {} missed cycles, {} lie within {} \
+         ms of one; by chance alone {:.1} % of them would.\n",
+        stalls.len(),
+        ms(longest),
+        near.losses,
+        near.near,
+        crate::record::STALL_MARGIN_NS / 1_000_000,
+        100.0 * near.by_chance
+    );
 }
 
 /// The machine alone (`--machine-only`): each probe's late wake-ups over `seconds` with
