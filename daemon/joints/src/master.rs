@@ -266,8 +266,6 @@ pub struct Master<T: CanTransport> {
     cycle: u64,
     next_heartbeat_ns: u64,
     last_sync_ns: u64,
-    /// How long the last TPDO collection took (for the log line of an incomplete cycle).
-    last_collect: Duration,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -307,7 +305,6 @@ impl<T: CanTransport> Master<T> {
             cycle: 0,
             next_heartbeat_ns: now,
             last_sync_ns: 0,
-            last_collect: Duration::ZERO,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -710,9 +707,23 @@ impl<T: CanTransport> Master<T> {
             self.stats.frames_received += 1;
             self.observe(&frame, true);
         }
-        self.last_collect = start.elapsed();
-        if self.drives[..self.joints].iter().all(|d| d.tpdo_seen) {
-            self.stats.answers.record(self.last_collect);
+        let collected_for = start.elapsed();
+        let missing = self.drives[..self.joints]
+            .iter()
+            .enumerate()
+            .filter(|(_, d)| !d.tpdo_seen)
+            .fold(0u32, |mask, (joint, _)| mask | 1 << joint);
+        if missing == 0 {
+            self.stats.answers.record(collected_for);
+        } else {
+            // Rare by design; the line (which formats, so allocates) is its only cost.
+            tracing::warn!(
+                cycle = self.cycle,
+                joints = %JointSet(missing),
+                window_ms = self.config.timeouts.tpdo_window_ms,
+                collected_for_ms = collected_for.as_secs_f64() * 1e3,
+                "bus cycle incomplete: no TPDO within the window"
+            );
         }
         Ok(())
     }
@@ -794,19 +805,6 @@ impl<T: CanTransport> Master<T> {
         }
         if incomplete {
             self.stats.incomplete_cycles += 1;
-            let missing = self.drives[..self.joints]
-                .iter()
-                .enumerate()
-                .filter(|(_, d)| !d.tpdo_seen)
-                .fold(0u32, |mask, (joint, _)| mask | 1 << joint);
-            // Rare by design; the line (which formats, so allocates) is its only cost.
-            tracing::warn!(
-                cycle = self.cycle,
-                joints = %JointSet(missing),
-                window_ms = self.config.timeouts.tpdo_window_ms,
-                collected_for_ms = self.last_collect.as_secs_f64() * 1e3,
-                "bus cycle incomplete: no TPDO within the window"
-            );
         }
         if let Some(fault) = found {
             tracing::error!(?fault, "joint fault: quick-stopping all drives");
