@@ -305,24 +305,7 @@ fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
             "timer cycles {gap} ns apart"
         );
     }
-    let after: Vec<JointStreamState> = received[last_applied..]
-        .iter()
-        .map(|s| JointStreamState::from_code(s.stream_state).unwrap())
-        .collect();
-    let holding = after
-        .iter()
-        .position(|s| *s == JointStreamState::Holding)
-        .expect("holds before it stops");
-    let stopped = after
-        .iter()
-        .position(|s| *s == JointStreamState::Stopped)
-        .unwrap();
-    assert!(holding < stopped);
-    assert!(
-        after[..holding]
-            .iter()
-            .all(|s| *s == JointStreamState::Fresh)
-    );
+    let holding = vservo_joints_rig::holds_then_stops(&received[last_applied..]);
     assert_eq!(holding as u64, u64::from(config.stream.stale_cycles));
     // No jump: the actual positions move by at most the velocity limit per cycle, and the
     // joints rest where the command does.

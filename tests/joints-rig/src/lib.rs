@@ -151,6 +151,32 @@ fn stream_state(state: &JointState) -> Option<JointStreamState> {
     JointStreamState::from_code(state.stream_state)
 }
 
+/// The states of a stream that went stale, from its last applied set point on: Fresh, then
+/// Holding, then Stopped, in that order. Returns how many states were Fresh (the cycles
+/// before the hold).
+pub fn holds_then_stops(states: &[JointState]) -> usize {
+    let after: Vec<_> = states
+        .iter()
+        .map(|state| stream_state(state).unwrap())
+        .collect();
+    let holding = after
+        .iter()
+        .position(|state| *state == JointStreamState::Holding)
+        .expect("a stale stream holds before it stops");
+    let stopped = after
+        .iter()
+        .position(|state| *state == JointStreamState::Stopped)
+        .unwrap();
+    assert!(holding < stopped, "{after:?}");
+    assert!(
+        after[..holding]
+            .iter()
+            .all(|state| *state == JointStreamState::Fresh),
+        "{after:?}"
+    );
+    holding
+}
+
 /// The exchange with a freshly started driver: its first state waits for set points; the
 /// set points, one at a time (the next once the previous is on the bus), are applied and
 /// their increments integrated in full; the stream then goes stale — Fresh, Holding, then
@@ -186,25 +212,7 @@ pub fn follow_hold_stop(controller: &mut Controller, stream: &Stream) -> StreamR
     while stream_state(&controller.last()) != Some(JointStreamState::Stopped) {
         controller.receive(Duration::from_secs(5));
     }
-    let after: Vec<_> = controller.received[last_applied..]
-        .iter()
-        .map(|state| stream_state(state).unwrap())
-        .collect();
-    let holding = after
-        .iter()
-        .position(|state| *state == JointStreamState::Holding)
-        .expect("a stale stream holds before it stops");
-    let stopped = after
-        .iter()
-        .position(|state| *state == JointStreamState::Stopped)
-        .unwrap();
-    assert!(holding < stopped, "{after:?}");
-    assert!(
-        after[..holding]
-            .iter()
-            .all(|state| *state == JointStreamState::Fresh),
-        "{after:?}"
-    );
+    holds_then_stops(&controller.received[last_applied..]);
 
     // The driver integrates the increments into its goal and the command reaches it well
     // within the stale limit, so once the servo lag has settled the joints moved by the sum.
