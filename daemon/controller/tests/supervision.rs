@@ -2,7 +2,7 @@
 //! `NOTIFY_SOCKET` (a Unix datagram socket) and sets `WATCHDOG_USEC`/`WATCHDOG_PID` as systemd
 //! does. The process reports `READY=1` with a status line, pings `WATCHDOG=1` while its loop
 //! runs, stops pinging once the fault-injection hook stalls the loop (SIGUSR2), and says
-//! `STOPPING=1` on SIGTERM (docs/operations.md).
+//! `STOPPING=1` on SIGTERM (docs/cell-pc.md).
 
 use std::os::unix::net::UnixDatagram;
 use std::process::{Child, Command, Stdio};

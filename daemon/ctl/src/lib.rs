@@ -1,7 +1,7 @@
 //! `vservoctl`, the operator's command line: start, stop, retarget and inspect a running
 //! vservo over its operator request-response service (the controller answers). All input is
 //! checked before anything is sent, so bad input changes nothing. The binary is a thin
-//! wrapper around [`run`]; see docs/operation.md ("vservoctl").
+//! wrapper around [`run`]; see docs/running.md ("vservoctl").
 
 pub mod input;
 pub mod status;
@@ -19,7 +19,7 @@ use vservo_messages::{
 pub use input::{FeatureGoal, FeaturesError, PoseError, parse_pose, read_features};
 pub use status::StatusReport;
 
-/// Exit codes (docs/operation.md).
+/// Exit codes (docs/running.md).
 pub mod exit {
     pub const SUCCESS: u8 = 0;
     /// The controller could not be reached properly (time-out, message-layer error).
@@ -96,7 +96,7 @@ struct RetargetArgs {
     /// Desired object pose in the camera, W = X,Y,Z,φ,α,ψ (cm, rad).
     #[arg(long, value_name = "X,Y,Z,φ,α,ψ", allow_hyphen_values = true)]
     pose: Option<String>,
-    /// Desired features: a file with one pixel pair `u v` per line (docs/operation.md).
+    /// Desired features: a file with one pixel pair `u v` per line (docs/running.md).
     #[arg(long, value_name = "FILE")]
     features: Option<PathBuf>,
     /// The tracker's current features become the goal.

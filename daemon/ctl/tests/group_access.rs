@@ -1,4 +1,4 @@
-//! Who may operate an installed vservo (docs/operations.md, "Who may operate"), on the host,
+//! Who may operate an installed vservo (docs/cell-pc.md, "Who may operate"), on the host,
 //! as root (CI runs as root; elsewhere the test says so and returns): a service user and a
 //! group, a member and a non-member; in a private mount namespace an `/etc/vservo/ipc.toml`
 //! naming a private IPC root owned by the service user (0750, the group may enter), a fake

@@ -260,7 +260,7 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     let _ = std::fs::remove_dir_all(directory);
 }
 
-/// Restart safety (docs/operations.md, "Faults and recovery"): a controller keeps streaming
+/// Restart safety (docs/cell-pc.md, "Faults and recovery"): a controller keeps streaming
 /// set points of its servoing session while the joint driver is killed (SIGKILL) and started
 /// again; the new driver follows none of them — it holds, waiting, and the joints do not move
 /// — until a session that began after it took over (the operator's next `start`), which it

@@ -16,7 +16,7 @@
 //! segment and event socket owner-only (0600), and its directories without write access for
 //! others, so only processes of the same user can connect: on the cell PC that is the
 //! `vservo` user, and `vservoctl` runs set-user-ID `vservo` for the members of group
-//! `vservo` (docs/operations.md, "Who may operate").
+//! `vservo` (docs/cell-pc.md, "Who may operate").
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

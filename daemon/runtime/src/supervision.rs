@@ -142,7 +142,7 @@ impl Drop for Watchdog {
     }
 }
 
-/// The environment variable of the fault-injection test hook (docs/operations.md): read once
+/// The environment variable of the fault-injection test hook (docs/cell-pc.md): read once
 /// at start-up by [`Supervisor::start`]; unset in production.
 pub const FAULT_INJECTION_ENV: &str = "VSERVO_FAULT_INJECTION";
 /// Its one fault: after SIGUSR2 the loop blocks forever at its next [`Supervisor::beat`]

@@ -39,7 +39,7 @@ enum Command {
         out: Option<PathBuf>,
     },
     /// Start the processes listed in vservo.toml in order, supervise them until SIGTERM or
-    /// Ctrl-C, then stop them in reverse order (see docs/operation.md).
+    /// Ctrl-C, then stop them in reverse order (see docs/running.md).
     Up {
         /// The launcher configuration.
         #[arg(long, default_value = "config/vservo.toml")]
@@ -53,7 +53,7 @@ enum Command {
     },
     /// Bring up the simulated cell and run the chapter's sequence (general motion and the
     /// retreat case under PBVS, IBVS and HVS, a moving target), measured on ground truth;
-    /// prints a summary table and writes summary.json, CSVs and plots (docs/operation.md).
+    /// prints a summary table and writes summary.json, CSVs and plots (docs/running.md).
     Demo {
         /// The launcher configuration.
         #[arg(long, default_value = "config/vservo.toml")]

@@ -1,4 +1,4 @@
-//! `vservoctl`: the operator CLI (see docs/operation.md). Prints the result on stdout and
+//! `vservoctl`: the operator CLI (see docs/running.md). Prints the result on stdout and
 //! exits 0, or prints one line on stderr and exits with the code of the failure.
 
 use std::process::ExitCode;

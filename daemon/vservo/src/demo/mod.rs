@@ -11,7 +11,7 @@
 //!    PBVS with feed-forward, and its steady tracking error.
 //!
 //! It prints one progress line per move, a summary table, and writes summary.json, one CSV
-//! of the ground truth per move and the plots into `--out` (docs/operation.md, "Demo").
+//! of the ground truth per move and the plots into `--out` (docs/running.md, "Demo").
 
 mod binaries;
 mod configs;
