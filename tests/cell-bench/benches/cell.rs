@@ -268,7 +268,7 @@ fn operate(
     // An operator starts a stack that is up, not one still acquiring its first frame: the
     // acquisition takes a few periods and leaves the next two or three frames queued, whose
     // set points then come 0.1 ms apart and share a bus cycle — start-up, not the 100 Hz
-    // loop this measures (docs/benchmarks.md, session 6). The controller refuses `start`
+    // loop this measures (CHANGELOG.md, the cell bench). The controller refuses `start`
     // until it has a recent, tracked frame anyway.
     std::thread::sleep(STACK_SETTLE);
     let patience = Instant::now() + Duration::from_secs(5);
