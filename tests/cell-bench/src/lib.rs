@@ -1,4 +1,4 @@
-//! The cell benchmark (issue 6, "Done when"): brings up the simulated cell from the release
+//! The cell benchmark: brings up the simulated cell from the release
 //! binaries through the launcher, servos it (PBVS, retargeting back and forth so the arm keeps
 //! moving), and records from the messages' own stamps, per frame, the latency from capture to
 //! the end of each stage, the cycles lost on the way, and the CPU use of every process.

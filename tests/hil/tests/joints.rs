@@ -1,6 +1,6 @@
 //! The joint interface on vcan in the guest: the cell scenarios of the host suite
 //! (daemon/joints/tests/scenarios) on SocketCAN, and a `candump -L` log of a run checked
-//! against the protocol spec (shared/spec/can-cia402.md). Assertions on the log are by order
+//! against the protocol (CiA 301/402 as docs/joints.md describes it). Assertions on the log are by order
 //! and counts; timing only with tolerance for TCG stalls.
 
 #![allow(clippy::needless_range_loop)] // joint indices address parallel arrays

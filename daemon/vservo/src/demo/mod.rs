@@ -119,7 +119,7 @@ impl Phase {
     }
 }
 
-/// The chapter's start and goal poses (shared/spec/scenarios.md, scenarios 1 and 2).
+/// The chapter's start and goal poses (its scenarios 1 and 2).
 const GENERAL_START: [f64; 6] = [0.0, 0.0, 30.0, 0.0, 0.0, 0.0];
 const GENERAL_GOAL: [f64; 6] = [0.5, -0.5, 35.0, -0.3, 0.3, 0.0];
 const RETREAT_START: [f64; 6] = [0.0, 0.0, 35.0, 0.0, 0.0, 0.0];
