@@ -327,28 +327,86 @@ pub enum Step {
     Handled { frames: u64 },
 }
 
-/// The camera displacement commanded since the last tracked frame: every set point moves
-/// the camera by its screw × period, and the arm moves only by set points, so the sum is the
-/// EKF's input however many frames (and so set points) a stall skipped. Zero when nothing
-/// was commanded: the controller holds, stopped or is not running.
-#[derive(Debug, Default, Clone, Copy, PartialEq)]
+/// The camera displacement commanded between two frames' exposures: every set point moves
+/// the camera by its screw × period from when it is published, and the arm moves only by set
+/// points, so the sum over the set points published up to a frame's capture is the EKF's input
+/// for that frame, however many frames (and so set points) a stall skipped.
+///
+/// By publish time, not by arrival: a tracker that falls behind the camera (a slow machine,
+/// a long acquisition) has several frames queued, and the set points that arrived meanwhile
+/// were published after the older frames' exposures. Given to the oldest frame, their motion
+/// is predicted a frame or more before the image shows it (and then missing for the frames
+/// after), which throws every window off at once. Set points published after a frame's
+/// capture therefore wait for the frame whose exposure they precede. Zero when nothing was
+/// commanded: the controller holds, stopped or is not running.
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct CommandedMotion {
-    displacement: Screw,
+    /// Displacements not yet taken, with their publish times, oldest first (a ring).
+    pending: [(u64, Screw); COMMANDS_PENDING],
+    first: usize,
+    len: usize,
+}
+
+/// Set points a frame may wait for: a tracker this many set points behind the controller
+/// merges the oldest two (their sum still moves the camera, only the time of the later one is
+/// kept).
+const COMMANDS_PENDING: usize = 64;
+
+impl Default for CommandedMotion {
+    fn default() -> Self {
+        Self {
+            pending: [(0, Screw::zeros()); COMMANDS_PENDING],
+            first: 0,
+            len: 0,
+        }
+    }
 }
 
 impl CommandedMotion {
+    fn slot(&self, i: usize) -> usize {
+        (self.first + i) % COMMANDS_PENDING
+    }
+
     fn add(&mut self, command: &CameraVelocity) {
         let period = if command.period_s.is_finite() && command.period_s > 0.0 {
             command.period_s
         } else {
             0.0
         };
-        self.displacement += Screw::from_column_slice(&command.screw) * period;
+        let displacement = Screw::from_column_slice(&command.screw) * period;
+        if !displacement.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        if self.len == COMMANDS_PENDING {
+            let (_, oldest) = self.pending[self.first];
+            self.first = self.slot(1);
+            self.len -= 1;
+            self.pending[self.first].1 += oldest;
+        }
+        // Kept in publish order: a set point stamped before the newest (another publisher's
+        // clock is the same CLOCK_MONOTONIC, so only a reordering) joins the newest.
+        let time = command.publish_time_ns;
+        if let Some(last) = self.len.checked_sub(1).map(|i| self.slot(i))
+            && self.pending[last].0 >= time
+        {
+            self.pending[last].1 += displacement;
+            return;
+        }
+        let at = self.slot(self.len);
+        self.pending[at] = (time, displacement);
+        self.len += 1;
     }
 
-    /// The motion for the frame tracked now; the next frame's starts from zero.
-    fn take(&mut self) -> Screw {
-        std::mem::take(&mut self.displacement)
+    /// The motion for a frame captured at `capture_time_ns`: every set point published up to
+    /// then; the later ones stay for the next frames.
+    fn take_until(&mut self, capture_time_ns: u64) -> Screw {
+        let mut motion = Screw::zeros();
+        while self.len > 0 && self.pending[self.first].0 <= capture_time_ns {
+            motion += self.pending[self.first].1;
+            self.first = self.slot(1);
+            self.len -= 1;
+        }
+        motion
     }
 }
 
@@ -561,7 +619,10 @@ impl TrackerProcess {
                 tracing::info!(sequence, "frame stall ended");
                 self.stalled = false;
             }
-            let camera_motion = self.motion.take();
+            // Set points published up to this frame's exposure, including any that arrived
+            // while the frames before it were tracked.
+            self.receive_screws()?;
+            let camera_motion = self.motion.take_until(header.stamp.capture_time_ns);
             // The pixels are read where the camera wrote them: in the shared-memory sample.
             let frame = FrameRef {
                 pixels: sample.payload(),
@@ -791,38 +852,81 @@ coast_frames = 4
         assert!(error.contains("realtime.priority"), "{error}");
     }
 
-    #[test]
-    fn the_commanded_motion_is_the_sum_of_the_set_points_since_the_last_frame() {
-        let command = |screw: [f64; 6], period_s: f64| CameraVelocity {
+    fn command(screw: [f64; 6], period_s: f64, publish_time_ns: u64) -> CameraVelocity {
+        CameraVelocity {
             screw,
             period_s,
+            publish_time_ns,
             ..CameraVelocity::default()
-        };
+        }
+    }
+
+    #[test]
+    fn the_commanded_motion_is_the_sum_of_the_set_points_published_before_the_exposure() {
         let mut motion = CommandedMotion::default();
         assert_eq!(
-            motion.take(),
+            motion.take_until(100),
             Screw::zeros(),
             "nothing commanded, no motion"
         );
-        motion.add(&command([1.0, 2.0, 3.0, 0.1, 0.2, 0.3], 0.01));
+        motion.add(&command([1.0, 2.0, 3.0, 0.1, 0.2, 0.3], 0.01, 150));
         assert_eq!(
-            motion.take(),
+            motion.take_until(200),
             Screw::new(0.01, 0.02, 0.03, 0.001, 0.002, 0.003)
         );
         assert_eq!(
-            motion.take(),
+            motion.take_until(300),
             Screw::zeros(),
             "a frame takes the motion once"
         );
-        // Two set points before one frame (the tracker late) move the camera twice.
-        motion.add(&command([1.0, 0.0, 0.0, 0.0, 0.0, 0.5], 0.1));
-        motion.add(&command([3.0, 0.0, 0.0, 0.0, 0.0, 0.5], 0.1));
-        let moved = motion.take();
+        // Two set points before one frame (frames dropped) move the camera twice.
+        motion.add(&command([1.0, 0.0, 0.0, 0.0, 0.0, 0.5], 0.1, 310));
+        motion.add(&command([3.0, 0.0, 0.0, 0.0, 0.0, 0.5], 0.1, 320));
+        let moved = motion.take_until(400);
         assert!((moved - Screw::new(0.4, 0.0, 0.0, 0.0, 0.0, 0.1)).norm() < 1e-12);
         // A command without a valid period moves nothing.
-        motion.add(&command([1.0; 6], f64::NAN));
-        motion.add(&command([1.0; 6], -0.01));
-        assert_eq!(motion.take(), Screw::zeros());
+        motion.add(&command([1.0; 6], f64::NAN, 410));
+        motion.add(&command([1.0; 6], -0.01, 420));
+        motion.add(&command([f64::INFINITY; 6], 0.01, 430));
+        assert_eq!(motion.take_until(500), Screw::zeros());
+    }
+
+    /// The tracker behind the camera: frames captured at 100 and 200 are both queued when the
+    /// set points published at 150 and 250 have arrived. Each frame gets what was published
+    /// before its exposure; the later set point waits for the frame after.
+    #[test]
+    fn queued_frames_get_only_the_set_points_published_before_their_exposure() {
+        let mut motion = CommandedMotion::default();
+        motion.add(&command([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 150));
+        motion.add(&command([0.0, 2.0, 0.0, 0.0, 0.0, 0.0], 1.0, 250));
+        assert_eq!(motion.take_until(100), Screw::zeros());
+        assert_eq!(
+            motion.take_until(200),
+            Screw::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        );
+        assert_eq!(
+            motion.take_until(300),
+            Screw::new(0.0, 2.0, 0.0, 0.0, 0.0, 0.0)
+        );
+    }
+
+    /// More set points pending than the ring holds: none of their motion is lost.
+    #[test]
+    fn a_full_ring_merges_the_oldest_set_points_and_keeps_the_whole_motion() {
+        let mut motion = CommandedMotion::default();
+        let n = 3 * COMMANDS_PENDING as u64;
+        for i in 0..n {
+            motion.add(&command([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 0.5, 1000 + i));
+        }
+        let early = motion.take_until(1000 + n - 10);
+        let late = motion.take_until(u64::MAX);
+        assert!((early.x + late.x - 0.5 * n as f64).abs() < 1e-9);
+        assert!(early.x > 0.0 && late.x > 0.0);
+        // Out-of-order stamps join the newest and are taken with it.
+        motion.add(&command([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 50));
+        motion.add(&command([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 40));
+        assert_eq!(motion.take_until(45), Screw::zeros());
+        assert_eq!(motion.take_until(50).x, 2.0);
     }
 
     #[test]

@@ -91,7 +91,7 @@ impl Bench {
         *sample.user_header_mut() = FrameHeader {
             stamp: Stamp {
                 sequence: self.sequence,
-                capture_time_ns: 1_000_000_000 + self.sequence * PERIOD_NS,
+                capture_time_ns: Self::capture_time_ns(self.sequence),
             },
             width: common::WIDTH as u32,
             height: common::HEIGHT as u32,
@@ -116,14 +116,43 @@ impl Bench {
         panic!("the tracker did not track the frame");
     }
 
+    /// Steps the process until it has tracked `n` frames (queued before the first step);
+    /// returns their messages, oldest first.
+    fn track_queued(&mut self, n: usize) -> Vec<(TrackedFeatures, PoseEstimate)> {
+        let mut tracked = Vec::new();
+        for _ in 0..100 {
+            if tracked.len() == n {
+                return tracked;
+            }
+            if let Step::Handled { frames } = self.process.step(&self.shutdown).unwrap() {
+                for _ in 0..frames {
+                    let features = *self.features.subscriber.receive().unwrap().unwrap();
+                    let pose = *self.poses.subscriber.receive().unwrap().unwrap();
+                    tracked.push((features, pose));
+                }
+            }
+        }
+        panic!("the tracker tracked {} of {n} frames", tracked.len());
+    }
+
+    /// The capture time of the frame `sequence` (see [`publish_frame`](Self::publish_frame)).
+    fn capture_time_ns(sequence: u64) -> u64 {
+        1_000_000_000 + sequence * PERIOD_NS
+    }
+
     fn send_screw(&self, screw: &Vector6<f64>) {
+        self.send_screw_at(screw, 0);
+    }
+
+    /// A set point's screw as the controller publishes it, at `publish_time_ns`.
+    fn send_screw_at(&self, screw: &Vector6<f64>, publish_time_ns: u64) {
         self.velocity
             .send_copy(CameraVelocity {
                 stamp: Stamp {
                     sequence: self.sequence,
                     capture_time_ns: 0,
                 },
-                publish_time_ns: 0,
+                publish_time_ns,
                 screw: std::array::from_fn(|i| screw[i]),
                 period_s: PERIOD_NS as f64 * 1e-9,
             })
@@ -220,6 +249,58 @@ fn a_skipped_tick_adds_no_commanded_motion() {
         error < 2.0 * steady_error.max(0.01),
         "{error} vs {steady_error}"
     );
+}
+
+/// The tracker behind the camera (a slow machine): frames come in batches of three between
+/// its wake-ups, and the set points published between their exposures (each half a period
+/// after the frame before) have all arrived by then. Each frame is predicted with the set
+/// points published before its own exposure — not the oldest frame with all three and the
+/// others with none, which throws every window off at once: the object stays tracked, seen as
+/// still, and the estimate stays on it.
+#[test]
+fn frames_queued_behind_the_set_points_are_predicted_by_publish_time() {
+    // 40 cm/s sideways and 0.6 rad/s about the optical axis: ~8 px per frame at 30 cm.
+    let screw = Vector6::new(40.0, 0.0, 0.0, 0.0, 0.0, 0.6);
+    let mut bench = Bench::new(&namespace("queued"));
+    let mut pose = start_pose();
+    for _ in 0..5 {
+        bench.publish_frame(&pose);
+        bench.track_one();
+    }
+    let (mut worst_velocity, mut worst_error) = (0.0f64, 0.0f64);
+    for batch in 0..10 {
+        let mut truths = Vec::new();
+        for _ in 0..3 {
+            let published = Bench::capture_time_ns(bench.sequence) + PERIOD_NS / 2;
+            bench.send_screw_at(&screw, published);
+            pose = exp_twist(&screw, PERIOD_NS as f64 * 1e-9).inverse() * pose;
+            bench.publish_frame(&pose);
+            truths.push(pose);
+        }
+        for ((features, estimate), truth) in bench.track_queued(3).into_iter().zip(truths) {
+            assert_eq!(
+                TrackingState::from_code(features.tracking_state),
+                Some(TrackingState::Tracking),
+                "batch {batch}: lost the object ({} valid)",
+                features.features.iter().filter(|f| f.valid == 1).count()
+            );
+            let error = (Vector6::from_row_slice(&estimate.pose)
+                - pose_vector_from_isometry(&truth))
+            .fixed_rows::<3>(0)
+            .norm();
+            let velocity = Vector6::from_row_slice(&estimate.object_velocity);
+            if batch >= 5 {
+                worst_velocity = worst_velocity.max(velocity.fixed_rows::<3>(0).norm());
+                worst_error = worst_error.max(error);
+            }
+        }
+    }
+    println!(
+        "three frames per wake-up: object velocity |v_o| up to {worst_velocity:.2} cm/s, pose \
+         error up to {worst_error:.3} cm"
+    );
+    assert!(worst_velocity < 2.0, "{worst_velocity}");
+    assert!(worst_error < 0.2, "{worst_error}");
 }
 
 /// Sends `command` from a client in another thread (its own node) while this thread steps the
