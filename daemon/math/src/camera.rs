@@ -69,10 +69,21 @@ impl Distortion {
     /// The ideal normalised point whose distorted image is `xd`, by Newton's method
     /// (converges in a few steps for calibrated lenses; stops at 1e-14 or 30 steps).
     pub fn remove(&self, xd: &Vector2<f64>) -> Vector2<f64> {
+        self.remove_from(xd, xd)
+    }
+
+    /// [`remove`](Self::remove) starting from `guess` instead of `xd`: a table of many
+    /// neighbouring points (a renderer's per-pixel undistortion) starts each from its
+    /// neighbour's solution and converges in one or two steps.
+    pub fn remove_from(&self, xd: &Vector2<f64>, guess: &Vector2<f64>) -> Vector2<f64> {
         if self.is_zero() {
             return *xd;
         }
-        let mut x = *xd;
+        let mut x = if guess.iter().all(|v| v.is_finite()) {
+            *guess
+        } else {
+            *xd
+        };
         for _ in 0..30 {
             let residual = self.apply(&x) - xd;
             if residual.norm_squared() < 1e-28 {
@@ -183,6 +194,26 @@ mod tests {
                     let back = c.normalised_from_pixel(&uv);
                     assert!((back - x).norm() < 1e-12, "{coeffs:?} {x} -> {back}");
                 }
+            }
+        }
+    }
+
+    /// Started from a neighbour's solution (or a non-finite guess, which falls back to the
+    /// distorted point) the undistortion finds the same point.
+    #[test]
+    fn undistortion_from_a_guess_finds_the_same_point() {
+        let d = Distortion::from_array([-0.28, 0.09, 0.001, -0.002]);
+        for i in -10..=10 {
+            let xd = Vector2::new(i as f64 * 0.03, 0.2);
+            let from_xd = d.remove(&xd);
+            let near = from_xd + Vector2::new(2e-3, -1e-3);
+            for guess in [near, Vector2::new(f64::NAN, 0.0)] {
+                let x = d.remove_from(&xd, &guess);
+                assert!(
+                    (x - from_xd).norm() < 1e-13,
+                    "{xd} from {guess}: {x} vs {from_xd}"
+                );
+                assert!((d.apply(&x) - xd).norm() < 1e-13);
             }
         }
     }

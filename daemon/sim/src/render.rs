@@ -156,11 +156,14 @@ pub struct Renderer {
 }
 
 impl Renderer {
-    pub fn new(
-        camera: Camera,
+    /// Checks what [`new`](Self::new) would refuse, without building its tables (a
+    /// configuration loader validates with this; the tables cost a fraction of a second
+    /// natively and many seconds in an emulated guest).
+    pub fn check(
+        camera: &Camera,
         holes: &[Circle],
-        config: RenderConfig,
-    ) -> Result<Self, RenderError> {
+        config: &RenderConfig,
+    ) -> Result<(), RenderError> {
         if holes.len() > MAX_FEATURES {
             return Err(RenderError::TooManyHoles(holes.len()));
         }
@@ -205,6 +208,20 @@ impl Renderer {
                 return Err(RenderError::BadConfig { field, value });
             }
         }
+        Normal::new(0.0, config.noise_sigma * SUBLEVELS).map_err(|_| RenderError::BadConfig {
+            field: "noise_sigma",
+            value: config.noise_sigma,
+        })?;
+        Ok(())
+    }
+
+    pub fn new(
+        camera: Camera,
+        holes: &[Circle],
+        config: RenderConfig,
+    ) -> Result<Self, RenderError> {
+        Self::check(&camera, holes, &config)?;
+        let [w, h] = camera.intrinsics.resolution;
         let (width, height) = (w as usize, h as usize);
         let mut background = Vec::with_capacity(width * height);
         let mut undistorted = Vec::with_capacity(width * height);
@@ -213,6 +230,9 @@ impl Renderer {
         let [u0, v0] = camera.intrinsics.principal_point;
         let [gu, gv] = config.illumination_gradient;
         for v in 0..height {
+            // Each pixel's undistortion starts from its left neighbours' extrapolated (a
+            // step or two of Newton's method instead of four or five).
+            let mut left: [Option<Vector2<f64>>; 2] = [None, None];
             for u in 0..width {
                 let light = 1.0
                     + gu * (u as f64 / (width - 1).max(1) as f64 - 0.5)
@@ -220,7 +240,13 @@ impl Renderer {
                 let level = (config.background_level * light).clamp(0.0, 255.0);
                 background.push((level * SUBLEVELS).round() as u16);
                 let xd = Vector2::new((u as f64 - u0) / camera.fx(), (v as f64 - v0) / camera.fy());
-                let x = camera.distortion.remove(&xd);
+                let guess = match left {
+                    [Some(a), Some(b)] => 2.0 * a - b,
+                    [Some(a), None] => a,
+                    _ => xd,
+                };
+                let x = camera.distortion.remove_from(&xd, &guess);
+                left = [Some(x), left[0]];
                 undistorted.push([x.x, x.y]);
                 let ideal_from_pixel = if camera.distortion.is_zero() {
                     pixel_scale

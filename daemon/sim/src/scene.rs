@@ -141,12 +141,14 @@ impl Scene {
             holes,
             render: file.render,
         };
-        scene.renderer().map_err(|error| match error {
-            RenderError::BadConfig { field, .. } => {
-                invalid(&format!("render.{field}"), error.to_string())
-            }
-            other => invalid("render", other.to_string()),
-        })?;
+        Renderer::check(&scene.camera, &scene.holes, &scene.render).map_err(
+            |error| match error {
+                RenderError::BadConfig { field, .. } => {
+                    invalid(&format!("render.{field}"), error.to_string())
+                }
+                other => invalid("render", other.to_string()),
+            },
+        )?;
         Ok(scene)
     }
 
