@@ -21,6 +21,27 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 pub const SKIP_VARIABLE: &str = "VSERVO_HIL_SKIP";
 
 /// The CAN interfaces the guest brings up.
+/// The guest's speed factor F that `guest-suite` measured at boot (its probe against the
+/// factor-1 reference), as one of [`SPEED_STEPS`]: 1 when a test is run by hand. Tests whose
+/// figures are rates of the guest (the cell's rate, a bus cycle the guest must keep) run F
+/// times slower and stretch their time-outs by F, so a slow guest sees the same cycles.
+pub fn speed_factor() -> f64 {
+    let measured = std::env::var("VSERVO_HIL_SPEED_FACTOR")
+        .ok()
+        .and_then(|f| f.parse::<f64>().ok())
+        .filter(|f| f.is_finite())
+        .unwrap_or(1.0);
+    SPEED_STEPS
+        .into_iter()
+        .find(|&step| step >= measured)
+        .unwrap_or(SPEED_STEPS[SPEED_STEPS.len() - 1])
+}
+
+/// The factors the guest's rates slow down by: the shipped 100 Hz divided by 10 F must be a
+/// whole number of frames per second and of milliseconds per cycle (`guest-suite` rounds its
+/// factor up to the same steps).
+pub const SPEED_STEPS: [f64; 4] = [1.0, 2.0, 2.5, 5.0];
+
 pub const BUS_A: &str = "vcan0";
 pub const BUS_B: &str = "vcan1";
 

@@ -7,9 +7,9 @@
 //! joints the arm settles at.
 //!
 //! Under TCG the guest is about ten times slower than the host and stalls now and then (up
-//! to about 1 s on a loaded machine), so the cell runs at [`RATE_HZ`] in slow motion (every
+//! to about 1 s on a loaded machine), so the cell runs at [`rate_hz`] in slow motion (every
 //! period longer and every motion slower by the same factor, `CellSetup::rate_hz`) with
-//! time-outs that ride through a stall of [`STALL_TOLERANCE`] (`CellSetup`,
+//! time-outs that ride through a stall of [`stall_tolerance`] (`CellSetup`,
 //! docs/testing.md). Assertions go by cycles, frames and events; wall time only bounds a
 //! hang. Figures are printed: frames published against the camera's ticks, skipped cell
 //! deadlines, the driver's missed cycles, how late the drives answered the SYNCs.
@@ -24,24 +24,37 @@ use vservo_closed_loop_tests::analysis::{
 use vservo_closed_loop_tests::scenarios::{self, KillEvent, Settled};
 use vservo_closed_loop_tests::{Cell, CellBus, CellSetup, Record};
 use vservo_hil_tests::candump_log::{self, CandumpLog, LoggedFrame};
-use vservo_hil_tests::{BUS_A, exclusive_devices, require_can};
+use vservo_hil_tests::{BUS_A, exclusive_devices, require_can, speed_factor};
 use vservo_joints::cob::Cob;
 use vservo_joints::config::JointsConfig;
 use vservo_joints::nmt::{self, NmtCommand};
 use vservo_joints::pdo::{Rpdo1, Tpdo1};
 use vservo_messages::JointStreamState;
 
-/// The cell's rate in the guest (shipped: 100 Hz): frames, tracker and control period, bus
-/// cycle (100 ms) and truth, and its motion ten times slower. The guest's camera renders
-/// about 11 frames/s (at 20 and 25 Hz it published 54–60 % of its ticks): at 10 Hz it keeps
-/// up with most ticks.
-const RATE_HZ: f64 = 10.0;
-/// Stalls the cell's time-outs ride through (heartbeats, TPDO misses, stale streams): the
-/// sim cell was measured late by up to 0.96 s on a loaded machine, and 1 s let a simulated
-/// drive's heartbeat consumer trip during the bring-up.
-const STALL_TOLERANCE: Duration = Duration::from_secs(2);
-/// Bounds a hang only: the laws settle in about 15 s of cell time at 10 Hz.
-const CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
+/// The cell's rate in the guest at speed factor 1 (shipped: 100 Hz): frames, tracker and
+/// control period, bus cycle (100 ms) and truth, and its motion ten times slower. A guest of
+/// factor 1 renders about 11 frames/s: at 10 Hz the camera keeps up with most ticks.
+const BASE_RATE_HZ: f64 = 10.0;
+/// Stalls the cell's time-outs ride through at factor 1 (heartbeats, TPDO misses, stale
+/// streams): the sim cell was measured late by up to 0.96 s on a loaded machine, and 1 s let
+/// a simulated drive's heartbeat consumer trip during the bring-up.
+const BASE_STALL_TOLERANCE: Duration = Duration::from_secs(2);
+/// Bounds a hang only, at factor 1: the laws settle in about 15 s of cell time at 10 Hz.
+const BASE_CONVERGE_TIMEOUT: Duration = Duration::from_secs(120);
+
+/// The cell's rate in this guest.
+fn rate_hz() -> f64 {
+    BASE_RATE_HZ / speed_factor()
+}
+
+fn stall_tolerance() -> Duration {
+    BASE_STALL_TOLERANCE.mul_f64(speed_factor())
+}
+
+fn converge_timeout() -> Duration {
+    BASE_CONVERGE_TIMEOUT.mul_f64(speed_factor())
+}
+
 /// Marker frames of the log besides candump_log's start and end (ids no node uses, like
 /// those): the cell is up and the scenario begins; the scenario ended (the cell still runs).
 const SERVO_MARKER: u16 = 0x7ec;
@@ -356,8 +369,8 @@ fn check_approach(what: &str, targets: &[Vec<f64>], settled: &Settled) -> Approa
 fn guest_setup<'a>(name: &'a str, binaries: &'a Path) -> CellSetup<'a> {
     CellSetup {
         bus: CellBus::SocketCan(BUS_A),
-        rate_hz: Some(RATE_HZ),
-        stall_tolerance: Some(STALL_TOLERANCE),
+        rate_hz: Some(rate_hz()),
+        stall_tolerance: Some(stall_tolerance()),
         bin_dir: Some(binaries),
         ..CellSetup::named(name)
     }
@@ -414,19 +427,19 @@ fn print_answers(what: &str, log: &BusLog) {
 fn converges_on_vcan(law: &str) {
     let started = Instant::now();
     let Some(((run, record), log, joints)) = on_vcan(&format!("vcan-{law}"), |cell, _| {
-        let run = scenarios::servo_under(cell, law, CONVERGE_TIMEOUT)
+        let run = scenarios::servo_under(cell, law, converge_timeout())
             .unwrap_or_else(|error| panic!("{error}"));
         (run, cell.record().unwrap().clone())
     }) else {
         return;
     };
     check_driver_states(&record, run.started);
-    print_pace(law, &record, run.started, 1.0 / RATE_HZ, &log);
+    print_pace(law, &record, run.started, 1.0 / rate_hz(), &log);
     let error = run.settled.final_error;
     println!(
         "{law} on vcan0 at {} Hz: settled within {:.1} mm / {:.1} mrad after {:.2} s ({} truths); \
          final true error {:.3} mm, {:.3} mrad; the test took {:.0} s",
-        RATE_HZ,
+        rate_hz(),
         CONVERGED.translation_cm * 10.0,
         CONVERGED.rotation_rad * 1e3,
         run.settled.after.as_secs_f64(),
@@ -460,7 +473,7 @@ fn hvs_converges_on_vcan_with_candump() {
 fn a_retarget_mid_run_converges_on_vcan_with_candump() {
     let started = Instant::now();
     let Some(((run, record), log, joints)) = on_vcan("vcan-retarget", |cell, candump| {
-        let run = scenarios::retarget_mid_run(cell, CONVERGE_TIMEOUT, || {
+        let run = scenarios::retarget_mid_run(cell, converge_timeout(), || {
             candump.mark(RETARGET_MARKER).unwrap()
         })
         .unwrap_or_else(|error| panic!("{error}"));
@@ -469,7 +482,7 @@ fn a_retarget_mid_run_converges_on_vcan_with_candump() {
         return;
     };
     check_driver_states(&record, run.started);
-    print_pace("retarget", &record, run.started, 1.0 / RATE_HZ, &log);
+    print_pace("retarget", &record, run.started, 1.0 / rate_hz(), &log);
     assert!(
         !run.at_retarget.within(&CONVERGED),
         "already at the first goal: {:?}",
@@ -479,7 +492,7 @@ fn a_retarget_mid_run_converges_on_vcan_with_candump() {
         "retarget on vcan0 at {} Hz: sent {:.2} s after start ({:.2} cm, {:.3} rad from the first goal); \
          settled on the new goal {:.2} s after it ({} truths), final true error {:.3} mm, {:.3} mrad; \
          the test took {:.0} s",
-        RATE_HZ,
+        rate_hz(),
         run.retargeted.duration_since(run.started).as_secs_f64(),
         run.at_retarget.translation_cm,
         run.at_retarget.rotation_rad,
@@ -508,28 +521,28 @@ fn a_retarget_mid_run_converges_on_vcan_with_candump() {
 #[test]
 fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
     let started = Instant::now();
-    let period_s = 1.0 / RATE_HZ;
+    let period_s = 1.0 / rate_hz();
     let Some(((record, since, sent_ns, accepted_ns, accelerations), log, joints)) =
         on_vcan("vcan-stop", |cell, candump| {
             let accelerations = cell.files().controller_max_acceleration().unwrap();
             let since = Instant::now();
-            cell.ctl_until_accepted(&["start", "--law", "pbvs"], CONVERGE_TIMEOUT)
+            cell.ctl_until_accepted(&["start", "--law", "pbvs"], converge_timeout())
                 .unwrap();
             // Fast: 0.1 rad/s at the shipped rate, slowed down like the whole motion.
-            cell.wait_for_motion(since, 0.1 / cell.files().time_scale, CONVERGE_TIMEOUT)
+            cell.wait_for_motion(since, 0.1 / cell.files().time_scale, converge_timeout())
                 .unwrap();
             candump.mark(STOP_MARKER).unwrap();
             let sent_ns = vservo_messages::monotonic_now_ns();
             cell.ctl(&["stop"]).unwrap();
             // Accepted: the controller's ramp has begun by now.
             let accepted_ns = vservo_messages::monotonic_now_ns();
-            let deadline = Instant::now() + CONVERGE_TIMEOUT;
+            let deadline = Instant::now() + converge_timeout();
             while cell.controller_state().unwrap() != "idle" {
                 assert!(Instant::now() < deadline, "the stop never ended in idle");
                 std::thread::sleep(Duration::from_millis(200));
             }
             // Two seconds of cell time at rest.
-            cell.wait_cycles((2.0 * RATE_HZ) as usize, CONVERGE_TIMEOUT)
+            cell.wait_cycles((2.0 * rate_hz()) as usize, converge_timeout())
                 .unwrap();
             let record = cell.record().unwrap().clone();
             (record, since, sent_ns, accepted_ns, accelerations)
@@ -565,11 +578,12 @@ fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
     let rest = targets.last().expect("RPDO targets after the stop").clone();
     let on_bus = approach(targets.iter().map(Vec::as_slice), &rest).unwrap();
     println!(
-        "stop on vcan0 at {RATE_HZ} Hz: commanded up to {:.4} rad/s, actual {:.4} rad/s \
+        "stop on vcan0 at {:.1} Hz: commanded up to {:.4} rad/s, actual {:.4} rad/s \
          (fastest joint); ramp {ramp_steps} set points (bound {ramp_bound}); at rest {:.1} s \
          of cell time after the command, observed {:.1} s; largest reversal {:.2e} rad/s \
          (noise {noise:.1e}); RPDO targets {:.4} rad from where they end at the marker, \
          largest move back {:.1e} rad over {} cycles; the test took {:.0} s",
+        rate_hz(),
         commanded.iter().fold(0.0, |m: f64, v| m.max(*v)),
         speed(&figures.initial),
         figures.at_rest_after.map_or(f64::NAN, |d| d.as_secs_f64()),
@@ -612,14 +626,14 @@ fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
 fn kill_on_vcan(victim: &str) {
     let started = Instant::now();
     // Two seconds of cell time after the restart.
-    let quiet_cycles = (2.0 * RATE_HZ) as usize;
+    let quiet_cycles = (2.0 * rate_hz()) as usize;
     let Some(((run, record), log, joints)) =
         on_vcan(&format!("vcan-kill-{victim}"), |cell, candump| {
             let run = scenarios::kill_and_restart(
                 cell,
                 victim,
                 quiet_cycles,
-                CONVERGE_TIMEOUT,
+                converge_timeout(),
                 |event| {
                     let marker = match event {
                         KillEvent::Kill => KILL_MARKER,
@@ -635,7 +649,7 @@ fn kill_on_vcan(victim: &str) {
     else {
         return;
     };
-    print_pace(victim, &record, run.killed, 1.0 / RATE_HZ, &log);
+    print_pace(victim, &record, run.killed, 1.0 / rate_hz(), &log);
     let cycle_of = |marker: u16| {
         let at = candump_log::marker(&log.frames, marker)
             .unwrap_or_else(|| panic!("marker {marker:03X} not in the log"));
@@ -664,11 +678,12 @@ fn kill_on_vcan(victim: &str) {
         .fold(0.0, f64::max);
     let checked = run.check(quiet_cycles);
     println!(
-        "kill {victim} on vcan0 at {RATE_HZ} Hz: {checked:?}; on the bus: largest RPDO step {step_ratio:.2} \
+        "kill {victim} on vcan0 at {:.1} Hz: {checked:?}; on the bus: largest RPDO step {step_ratio:.2} \
          × vmax·T from the kill to the new start, targets changed by {quiet_change:.1e} rad over \
          the {} cycles from the restart to it; truth: largest step {:.2} × vmax·T, motion before \
          start {:.1e} rad over {} truths; restarted as pid {}; converged {:.1} s after start; \
          the test took {:.0} s",
+        rate_hz(),
         resumed - restarted,
         run.step_ratio,
         run.quiet_motion,

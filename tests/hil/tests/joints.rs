@@ -187,8 +187,10 @@ fn joints_candump_log_follows_the_spec() {
         }
     }
 
-    // SYNC period: the median interval is the cycle; stalls may stretch single ones, but
-    // absolute deadlines never run the cycle faster than configured on average.
+    // SYNC period: absolute deadlines never run the cycle faster than configured, neither
+    // typically nor on average. How much slower a busy guest runs it (its stalls, a 6-drive
+    // reply longer than the cycle under TCG) is the machine's, not the driver's: printed, not
+    // judged (the cell bench measures the bus cycle on the host, docs/benchmarks.md).
     let driver_syncs = &syncs[bring_up_cycles as usize..];
     let mut intervals: Vec<f64> = driver_syncs
         .windows(2)
@@ -206,6 +208,6 @@ fn joints_candump_log_follows_the_spec() {
         mean * 1e3,
         intervals.last().unwrap() * 1e3
     );
-    assert!((median - period).abs() < 0.2 * period, "median {median}");
-    assert!(mean >= 0.95 * period, "mean {mean}");
+    assert!(median >= 0.95 * period, "median {median} s, cycle {period} s");
+    assert!(mean >= 0.95 * period, "mean {mean} s, cycle {period} s");
 }
