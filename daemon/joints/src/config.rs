@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::MAX_JOINTS;
-use crate::cob::MAX_NODE_ID;
+use vservo_canopen::cob::MAX_NODE_ID;
 
 /// Why a configuration cannot be used.
 #[derive(Debug, thiserror::Error)]

@@ -6,7 +6,7 @@ use vservo_can::{CanError, CanTransport};
 
 use crate::MAX_JOINTS;
 use crate::master::{BusStats, CycleReport, Fault, Master, MasterMode, MotionRequest};
-use crate::state::DriveState;
+use vservo_canopen::state::DriveState;
 
 /// One set point from the visual loop.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -2,22 +2,18 @@
 //! in cyclic synchronous position mode over any [`vservo_can::CanTransport`], and the
 //! [`driver::JointDriver`] that turns a stream of set-point increments into safe cycles.
 //!
-//! Modules follow the protocol layers: [`cob`] (identifiers), [`nmt`], [`sdo`], [`pdo`],
-//! [`state`] (CiA 402 state machine), [`motion`] (safety limiter), [`clock`] (absolute
-//! deadlines), [`config`], [`master`], [`driver`]. See docs/joints.md.
+//! The protocol itself (COB-IDs, NMT, SDO, PDO, the CiA 402 state machine) is the I/O-free
+//! crate `vservo_canopen` (drivers/canopen), shared with the simulated amplifiers. Here:
+//! [`motion`] (safety limiter), [`clock`] (absolute deadlines), [`config`], [`master`],
+//! [`driver`], and the process ([`process`], [`process_config`]). See docs/joints.md.
 
 pub mod clock;
-pub mod cob;
 pub mod config;
 pub mod driver;
 pub mod master;
 pub mod motion;
-pub mod nmt;
-pub mod pdo;
 pub mod process;
 pub mod process_config;
-pub mod sdo;
-pub mod state;
 
 /// Joints per arm (the A465 has six).
 pub const MAX_JOINTS: usize = 6;

@@ -8,13 +8,13 @@ use vservo_can::{CanError, CanFrame, CanTransport};
 
 use crate::MAX_JOINTS;
 use crate::clock::{Clock, CycleTimer};
-use crate::cob;
 use crate::config::{JointConfig, JointsConfig};
 use crate::motion::{Motion, MotionLimits};
-use crate::nmt::{self, NmtCommand, NmtState};
-use crate::pdo::{self, Emergency, Rpdo1, Tpdo1};
-use crate::sdo::{self, Address, Request, Response, SdoError, Value};
-use crate::state::{self, Command, DriveState, status};
+use vservo_canopen::cob;
+use vservo_canopen::nmt::{self, NmtCommand, NmtState};
+use vservo_canopen::pdo::{self, Emergency, Rpdo1, Tpdo1};
+use vservo_canopen::sdo::{self, Address, Request, Response, SdoError, Value};
+use vservo_canopen::state::{self, Command, DriveState, status};
 
 /// What the master does with the drives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]

@@ -6,13 +6,13 @@ mod scenarios;
 
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use vservo_can::{CanFrame, CanId, CanTransport, UserBus};
+use vservo_canopen::cob::Cob;
+use vservo_canopen::nmt;
+use vservo_canopen::pdo::{Emergency, Rpdo1, Tpdo1};
+use vservo_canopen::sdo::{self, Address, Request, Value};
 use vservo_joints::MAX_JOINTS;
-use vservo_joints::cob::Cob;
 use vservo_joints::driver::SetPoint;
 use vservo_joints::motion::{Motion, MotionLimits};
-use vservo_joints::nmt;
-use vservo_joints::pdo::{Emergency, Rpdo1, Tpdo1};
-use vservo_joints::sdo::{self, Address, Request, Value};
 
 fn wild_value(rng: &mut StdRng) -> f64 {
     match rng.random_range(0..10) {

@@ -18,6 +18,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use vservo_canopen::cob::Cob;
+use vservo_canopen::nmt::{self, NmtCommand};
+use vservo_canopen::pdo::{Rpdo1, Tpdo1};
 use vservo_closed_loop_tests::analysis::{
     Approach, CONVERGED, DRIVE_COUNT_RAD as COUNT, approach, commanded_speeds, speed, stop_figures,
 };
@@ -25,10 +28,7 @@ use vservo_closed_loop_tests::scenarios::{self, KillEvent, Settled};
 use vservo_closed_loop_tests::{Cell, CellBus, CellSetup, Record};
 use vservo_hil_tests::candump_log::{self, CandumpLog, LoggedFrame};
 use vservo_hil_tests::{BUS_A, exclusive_devices, require_can};
-use vservo_joints::cob::Cob;
 use vservo_joints::config::JointsConfig;
-use vservo_joints::nmt::{self, NmtCommand};
-use vservo_joints::pdo::{Rpdo1, Tpdo1};
 use vservo_messages::JointStreamState;
 
 /// The cell's rate in the guest (shipped: 100 Hz): frames, tracker and control period, bus

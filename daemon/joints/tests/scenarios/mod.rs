@@ -13,13 +13,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use vservo_can::{CanError, CanFrame, CanTransport};
+use vservo_canopen::sdo::{AbortCode, Address, SdoError};
+use vservo_canopen::state::DriveState;
 use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::{Clock, ManualClock};
 use vservo_joints::config::JointsConfig;
 use vservo_joints::driver::{JointDriver, SetPoint, StreamState, Submitted};
 use vservo_joints::master::{BringUpError, Fault, FaultReason, Master, MasterMode};
-use vservo_joints::sdo::{AbortCode, Address, SdoError};
-use vservo_joints::state::DriveState;
 use vservo_math::robot::JointLag;
 use vservo_sim::amplifier::Injection;
 use vservo_sim::amplifier::cell::SimulatedJoints;
@@ -463,7 +463,7 @@ pub fn detects_a_following_error<T: CanTransport + Send + 'static>(
             fault.reason,
             FaultReason::FollowingError { .. }
                 | FaultReason::DriveFollowingError { .. }
-                | FaultReason::Emergency(vservo_joints::pdo::Emergency { code: 0x8611, .. })
+                | FaultReason::Emergency(vservo_canopen::pdo::Emergency { code: 0x8611, .. })
         ),
         "{fault:?}"
     );

@@ -1,7 +1,7 @@
 //! The object-dictionary subset of the simulated amplifier and its SDO server side.
 
-use vservo_joints::pdo;
-use vservo_joints::sdo::{AbortCode, Address, Value};
+use vservo_canopen::pdo;
+use vservo_canopen::sdo::{AbortCode, Address, Value};
 
 /// The objects a CSP drive needs (CiA 301 communication + CiA 402 profile).
 #[derive(Clone, Debug, PartialEq)]

@@ -12,12 +12,12 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use vservo_can::{CanError, CanFrame, CanTransport};
+use vservo_canopen::cob::Cob;
+use vservo_canopen::nmt::{self, NmtCommand, NmtState};
+use vservo_canopen::pdo::{Emergency, Rpdo1, Tpdo1};
+use vservo_canopen::sdo::{AbortCode, Address, Request, Response};
+use vservo_canopen::state::{Command, DriveState, status};
 use vservo_joints::clock::Clock;
-use vservo_joints::cob::Cob;
-use vservo_joints::nmt::{self, NmtCommand, NmtState};
-use vservo_joints::pdo::{Emergency, Rpdo1, Tpdo1};
-use vservo_joints::sdo::{AbortCode, Address, Request, Response};
-use vservo_joints::state::{Command, DriveState, status};
 use vservo_math::robot::JointLag;
 
 pub use dictionary::Dictionary;

@@ -1,7 +1,7 @@
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use vservo_can::{CanId, UserBus};
+use vservo_canopen::sdo::{self, Value};
 use vservo_joints::clock::ManualClock;
-use vservo_joints::sdo::{self, Value};
 
 use super::*;
 
