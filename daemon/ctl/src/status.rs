@@ -5,11 +5,9 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 
 use serde::Serialize;
-use vservo_joints::process::FAULT_LATCHED;
-use vservo_joints::state::DriveState;
 use vservo_messages::{
-    ControllerState, ControllerStatus, GoalKind, JointStreamState, LatencyStatistics, LawCode,
-    MAX_FEATURES, MAX_JOINTS, STAGES,
+    ControllerState, ControllerStatus, FAULT_LATCHED, GoalKind, JointStreamState,
+    LatencyStatistics, LawCode, MAX_FEATURES, MAX_JOINTS, STAGES, drive_state_name,
 };
 
 /// Latency from frame capture to the end of one stage (µs).
@@ -140,20 +138,6 @@ fn stream_name(code: u32) -> String {
         Some(JointStreamState::Holding) => "holding".into(),
         Some(JointStreamState::Stopped) => "stopped".into(),
         None => format!("unknown ({code})"),
-    }
-}
-
-fn drive_state_name(statusword: u16) -> &'static str {
-    match DriveState::from_statusword(statusword) {
-        DriveState::NotReadyToSwitchOn => "not ready to switch on",
-        DriveState::SwitchOnDisabled => "switch on disabled",
-        DriveState::ReadyToSwitchOn => "ready to switch on",
-        DriveState::SwitchedOn => "switched on",
-        DriveState::OperationEnabled => "operation enabled",
-        DriveState::QuickStopActive => "quick stop active",
-        DriveState::FaultReactionActive => "fault reaction active",
-        DriveState::Fault => "fault",
-        DriveState::Unknown => "unknown",
     }
 }
 

@@ -16,8 +16,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_messages::{
-    BusStatistics, Inlet, JointSetpoint, JointState, JointStreamState, LatencyStatistics,
-    MessageError, Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
+    BusStatistics, FAULT_LATCHED, Inlet, JointSetpoint, JointState, JointStreamState,
+    LatencyStatistics, MessageError, Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
 };
 
 use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realtime};
@@ -145,10 +145,6 @@ fn stream_code(stream: StreamState) -> u32 {
     };
     state as u32
 }
-
-/// Bit of `JointState::fault_bits` (above the CiA 402 error register) for the joint whose
-/// fault the master latched.
-pub const FAULT_LATCHED: u32 = 1 << 8;
 
 fn joint_state(states: &JointStates, applied: Stamp, latency: &LatencyWindow) -> JointState {
     let mut message = JointState {

@@ -303,6 +303,31 @@ impl JointStreamState {
     }
 }
 
+/// Bit of [`JointState::fault_bits`] (above the CiA 402 error register in the low byte) for
+/// the joint whose fault the joint driver's master latched.
+pub const FAULT_LATCHED: u32 = 1 << 8;
+
+/// The CiA 402 drive state (§6.2) a [`JointState::statuswords`] entry shows, by name — for
+/// readers of the message (`vservoctl status`) that do not speak CANopen. Decoded with the
+/// spec's masks, as the joint driver's master does (`vservo_canopen::state::DriveState::
+/// from_statusword`; daemon/joints/tests/messages.rs checks that both agree on every word).
+pub fn drive_state_name(statusword: u16) -> &'static str {
+    match statusword & 0x4f {
+        0x00 => return "not ready to switch on",
+        0x40 => return "switch on disabled",
+        0x0f => return "fault reaction active",
+        0x08 => return "fault",
+        _ => {}
+    }
+    match statusword & 0x6f {
+        0x21 => "ready to switch on",
+        0x23 => "switched on",
+        0x27 => "operation enabled",
+        0x07 => "quick stop active",
+        _ => "unknown",
+    }
+}
+
 /// Operator commands (`OperatorRequest::command`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
