@@ -1,6 +1,6 @@
 //! The cell scenarios on the user-space bus (the same ones run on vcan in the HIL guest).
 
-mod scenarios;
+use vservo_joints_rig::scenarios;
 
 use vservo_can::UserBus;
 

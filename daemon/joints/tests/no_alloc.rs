@@ -1,7 +1,7 @@
 //! The per-cycle path (set point in, RPDOs + SYNC out, TPDOs collected, supervision,
 //! states refreshed) does not touch the heap.
 
-mod scenarios;
+use vservo_joints_rig::scenarios;
 
 use vservo_can::UserBus;
 use vservo_joints::MAX_JOINTS;

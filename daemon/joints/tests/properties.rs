@@ -2,7 +2,7 @@
 //! decoders and the SDO client never panic and accept only what is theirs, and arbitrary
 //! frames on the bus never change the targets the master sends.
 
-mod scenarios;
+use vservo_joints_rig::scenarios;
 
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use vservo_can::{CanFrame, CanId, CanTransport, UserBus};

@@ -1,12 +1,9 @@
 //! The joint interface on vcan in the guest: the cell scenarios of the host suite
-//! (daemon/joints/tests/scenarios) on SocketCAN, and a `candump -L` log of a run checked
+//! (`vservo_joints_rig::scenarios`, tests/joints-rig) on SocketCAN, and a `candump -L` log of a run checked
 //! against the protocol (CiA 301/402 as docs/joints.md describes it). Assertions on the log are by order
 //! and counts; timing only with tolerance for TCG stalls.
 
 #![allow(clippy::needless_range_loop)] // joint indices address parallel arrays
-
-#[path = "../../../daemon/joints/tests/scenarios/mod.rs"]
-mod scenarios;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -18,6 +15,7 @@ use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::MonotonicClock;
 use vservo_joints::driver::JointDriver;
 use vservo_joints::master::Master;
+use vservo_joints_rig::scenarios;
 use vservo_math::robot::JointLag;
 use vservo_sim::amplifier::cell::SimulatedJoints;
 

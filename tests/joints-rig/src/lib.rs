@@ -1,8 +1,12 @@
-//! Test-only: the controller's side of a running joint-driver process. [`Controller`]
+//! Test-only: the joint-driver test rigs. [`scenarios`]: the cell scenarios (a master and
+//! simulated amplifiers on any bus, by cycles of a manual clock) that the host-bus and vcan
+//! suites share. The rest: the controller's side of a running joint-driver process. [`Controller`]
 //! publishes set points and collects the joint states of a namespace; [`follow_hold_stop`]
 //! is the exchange both the host-bus and the vcan process tests check; [`Children`] ends the
 //! processes a test started, also when it fails half-way. Assertions go by received joint
 //! states, never by wall time (the patience only detects a broken exchange).
+
+pub mod scenarios;
 
 use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};

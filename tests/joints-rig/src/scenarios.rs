@@ -1,9 +1,7 @@
-//! The cell scenarios, written once and run on the user-space bus (daemon/joints/tests/cell.rs)
-//! and on vcan in the HIL guest (tests/hil/tests/joints.rs): a master and simulated
-//! amplifiers, each on its own bus endpoint from `open`. The master runs on a manual clock,
-//! so the tests run by cycles, not by wall time.
-#![allow(dead_code)]
-// each runner uses a part
+//! The cell scenarios, written once and run on the user-space bus (daemon/joints/tests/cell.rs,
+//! properties.rs, no_alloc.rs) and on vcan in the HIL guest (tests/hil/tests/joints.rs): a
+//! master and simulated amplifiers, each on its own bus endpoint from `open`. The master runs
+//! on a manual clock, so the tests run by cycles, not by wall time.
 // Joint indices address several parallel arrays (config, states, references) at once.
 #![allow(clippy::needless_range_loop)]
 
