@@ -24,6 +24,8 @@ pub enum RestartPolicy {
 struct ProcessEntry {
     name: String,
     binary: String,
+    #[serde(default)]
+    sim_binary: Option<String>,
     config: PathBuf,
     #[serde(default)]
     sim_config: Option<PathBuf>,
@@ -90,6 +92,9 @@ pub enum BinarySpec {
 pub struct ProcessSpec {
     pub name: String,
     pub binary: BinarySpec,
+    /// The executable started instead with `--sim` (e.g. the simulated cell's camera, which
+    /// renders its frames: the production binary has no simulator in it).
+    pub sim_binary: Option<BinarySpec>,
     /// Its configuration file.
     pub config: PathBuf,
     /// The configuration file used instead with `--sim` (e.g. the camera's `sim` source).
@@ -182,19 +187,35 @@ impl LauncherConfig {
                     ));
                 }
             };
-            let binary = if entry.binary.contains('/') {
-                BinarySpec::Path(base.join(&entry.binary))
-            } else if entry.binary.is_empty() {
-                return Err(ConfigFileError::invalid(
-                    path,
-                    key("binary"),
-                    "must not be empty",
-                ));
-            } else {
-                BinarySpec::Name(entry.binary.clone())
+            let binary_spec = |binary: &str, field: &str| {
+                if binary.contains('/') {
+                    Ok(BinarySpec::Path(base.join(binary)))
+                } else if binary.is_empty() {
+                    Err(ConfigFileError::invalid(
+                        path,
+                        key(field),
+                        "must not be empty",
+                    ))
+                } else {
+                    Ok(BinarySpec::Name(binary.to_owned()))
+                }
+            };
+            let binary = binary_spec(&entry.binary, "binary")?;
+            let sim_binary = match &entry.sim_binary {
+                Some(_) if entry.sim_only => {
+                    return Err(ConfigFileError::invalid(
+                        path,
+                        key("sim_binary"),
+                        "a `sim_only` process is started only with --sim: give its executable \
+                         as `binary`",
+                    ));
+                }
+                Some(sim) => Some(binary_spec(sim, "sim_binary")?),
+                None => None,
             };
             processes.push(ProcessSpec {
                 binary,
+                sim_binary,
                 config: base.join(&entry.config),
                 sim_config: entry.sim_config.map(|sim| base.join(sim)),
                 sim_only: entry.sim_only,
@@ -216,6 +237,14 @@ impl LauncherConfig {
 }
 
 impl ProcessSpec {
+    /// The executable started with or without `--sim`.
+    pub fn binary_for(&self, sim: bool) -> &BinarySpec {
+        match (&self.sim_binary, sim) {
+            (Some(sim_binary), true) => sim_binary,
+            _ => &self.binary,
+        }
+    }
+
     /// The configuration file the process gets with or without `--sim`.
     pub fn config_for(&self, sim: bool) -> &Path {
         match (&self.sim_config, sim) {

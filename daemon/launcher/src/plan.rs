@@ -62,7 +62,7 @@ impl Plan {
             .iter()
             .filter(|p| options.sim || !p.sim_only)
         {
-            let executable = find_binary(spec, bin_dir.as_deref())?;
+            let executable = find_binary(spec, spec.binary_for(options.sim), bin_dir.as_deref())?;
             let child_config = spec.config_for(options.sim).to_owned();
             if !child_config.is_file() {
                 return Err(LaunchError::ChildConfigMissing {
@@ -97,14 +97,19 @@ fn is_executable(path: &Path) -> bool {
         .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
 }
 
-/// Next to the running executable, then on PATH; an explicit path must exist as such.
-fn find_binary(spec: &ProcessSpec, bin_dir: Option<&Path>) -> Result<PathBuf, LaunchError> {
+/// `binary` of `spec`: next to the running executable, then on PATH; an explicit path must
+/// exist as such.
+fn find_binary(
+    spec: &ProcessSpec,
+    binary: &BinarySpec,
+    bin_dir: Option<&Path>,
+) -> Result<PathBuf, LaunchError> {
     let not_found = |binary: String, searched: String| LaunchError::BinaryNotFound {
         process: spec.name.clone(),
         binary,
         searched,
     };
-    match &spec.binary {
+    match binary {
         BinarySpec::Path(path) => {
             if is_executable(path) {
                 Ok(path.clone())

@@ -49,6 +49,18 @@ fn the_shipped_configuration_starts_the_cell_in_data_flow_order() {
     let camera = &config.processes[2];
     assert!(camera.config_for(false).ends_with("config/camera.toml"));
     assert!(camera.config_for(true).ends_with("config/camera-sim.toml"));
+    // The production camera has no renderer in it: --sim starts the simulated cell's camera.
+    assert_eq!(
+        camera.binary_for(false),
+        &BinarySpec::Name("vservo-camera".into())
+    );
+    assert_eq!(
+        camera.binary_for(true),
+        &BinarySpec::Name("vservo-sim-camera".into())
+    );
+    for process in config.processes.iter().filter(|p| p.name != "camera") {
+        assert_eq!(process.sim_binary, None, "{}", process.name);
+    }
     let cell = &config.processes[0];
     assert!(cell.config_for(true).ends_with("config/cell/sim-a465.toml"));
     assert_eq!(camera.max_restarts, 3);
@@ -86,6 +98,14 @@ fn errors_name_the_file_and_the_key() {
             entry("ready_after_s = 0.5").replace("namespace = \"x\"", "namespace = \"\""),
             "namespace",
         ),
+        (
+            entry("ready_after_s = 0.5\nsim_binary = \"\""),
+            "process[0].sim_binary",
+        ),
+        (
+            entry("ready_after_s = 0.5\nsim_only = true\nsim_binary = \"vservo-sim-camera\""),
+            "process[0].sim_binary",
+        ),
     ];
     for (text, key) in cases {
         let error = LauncherConfig::parse(&text, path)
@@ -120,4 +140,18 @@ fn relative_binary_and_config_paths_are_relative_to_the_file() {
         BinarySpec::Path("/opt/cell/bin/a".into())
     );
     assert_eq!(config.processes[0].config, Path::new("/opt/cell/a.toml"));
+    let with_sim = text.replace(
+        "binary = \"bin/a\"\n",
+        "binary = \"bin/a\"\nsim_binary = \"bin/a-sim\"\n",
+    );
+    let config =
+        LauncherConfig::parse(&with_sim, Path::new("/opt/cell/vservo.toml")).expect("valid");
+    assert_eq!(
+        config.processes[0].binary_for(true),
+        &BinarySpec::Path("/opt/cell/bin/a-sim".into())
+    );
+    assert_eq!(
+        config.processes[0].binary_for(false),
+        &BinarySpec::Path("/opt/cell/bin/a".into())
+    );
 }

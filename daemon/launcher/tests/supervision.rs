@@ -444,11 +444,14 @@ fn dropping_the_stack_stops_it() {
 }
 
 #[test]
-fn sim_selects_the_sim_only_processes_and_their_sim_config() {
+fn sim_selects_the_sim_only_processes_their_sim_binary_and_sim_config() {
     let bench = Bench::new("sim-plan");
     bench.standin("cell", "");
     bench.standin("camera", "");
     bench.standin("camera-sim", "");
+    // The simulated cell's camera: another executable (here a link to the stand-in).
+    let sim_camera = bench.dir.join("sim-camera");
+    std::os::unix::fs::symlink(common::STANDIN, &sim_camera).expect("link the stand-in");
     let config = bench.config(&[
         bench.entry(
             "cell",
@@ -456,13 +459,18 @@ fn sim_selects_the_sim_only_processes_and_their_sim_config() {
         ),
         bench.entry(
             "camera",
-            "sim_config = \"camera-sim.toml\"\nrestart = \"on-failure\"\nready_after_s = 0.0",
+            "sim_binary = \"./sim-camera\"\nsim_config = \"camera-sim.toml\"\n\
+             restart = \"on-failure\"\nready_after_s = 0.0",
         ),
     ]);
     let real = Plan::new(&config, &UpOptions::default()).expect("plan");
     let names: Vec<&str> = real.processes.iter().map(|p| p.name()).collect();
     assert_eq!(names, ["camera"]);
     assert_eq!(real.processes[0].config, bench.dir.join("camera.toml"));
+    assert_eq!(
+        real.processes[0].executable,
+        std::path::Path::new(common::STANDIN)
+    );
     assert_eq!(real.namespace, bench.namespace);
 
     let sim = Plan::new(
@@ -477,6 +485,7 @@ fn sim_selects_the_sim_only_processes_and_their_sim_config() {
     let names: Vec<&str> = sim.processes.iter().map(|p| p.name()).collect();
     assert_eq!(names, ["cell", "camera"]);
     assert_eq!(sim.processes[1].config, bench.dir.join("camera-sim.toml"));
+    assert_eq!(sim.processes[1].executable, bench.dir.join("./sim-camera"));
     assert_eq!(sim.namespace, "elsewhere");
 }
 

@@ -1,9 +1,12 @@
 //! The simulated cell: scenario files, the plant (free camera or arm with joint lag), image
-//! formation, the single-process closed loop behind `vservo sim`, and the simulated cell
-//! process (`vservo-sim-cell`: amplifiers on a CAN bus plus the ground truth, [`cell`]).
+//! formation, the single-process closed loop behind `vservo sim`, the simulated cell
+//! process (`vservo-sim-cell`: amplifiers on a CAN bus plus the ground truth, [`cell`]) and
+//! its rendered camera (`vservo-sim-camera`: the camera process with the `sim` source,
+//! [`camera`]).
 
 pub mod amplifier;
 pub mod arm;
+pub mod camera;
 pub mod cell;
 pub mod output;
 pub mod plant;

@@ -34,7 +34,7 @@ use vservo_messages::{
 const BINARIES: [&str; 5] = [
     "vservo-sim-cell",
     "vservo-joints",
-    "vservo-camera",
+    "vservo-sim-camera",
     "vservo-tracker",
     "vservo-controller",
 ];

@@ -1,4 +1,4 @@
-//! The subscriber side of the camera-process tests (host and guest): runs a `vservo-camera`
+//! The subscriber side of the camera-process tests (host and guest): runs a camera
 //! process and consumes its frames over iceoryx2 the way a tracker does — asleep in a
 //! WaitSet until the frame event or a deadline, draining the subscriber on every wake.
 
@@ -218,11 +218,13 @@ pub fn run_camera(
     run
 }
 
-/// The counters the camera printed: (published, dropped, stalls).
+/// The counters the camera printed: (published, dropped, stalls). Either camera binary:
+/// `vservo-camera` or the simulated cell's `vservo-sim-camera`.
 pub fn camera_counters(stdout: &str) -> Option<(u64, u64, u64)> {
-    let line = stdout
-        .lines()
-        .find(|line| line.starts_with("vservo-camera: published"))?;
+    let line = stdout.lines().find(|line| {
+        line.starts_with("vservo-camera: published")
+            || line.starts_with("vservo-sim-camera: published")
+    })?;
     let numbers: Vec<u64> = line
         .split(|c: char| !c.is_ascii_digit())
         .filter_map(|word| word.parse().ok())

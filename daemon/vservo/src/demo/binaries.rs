@@ -16,7 +16,7 @@ pub fn stack_binaries(config: &LauncherConfig) -> Vec<String> {
     config
         .processes
         .iter()
-        .filter_map(|p| match &p.binary {
+        .filter_map(|p| match p.binary_for(true) {
             BinarySpec::Name(name) => Some(name.clone()),
             BinarySpec::Path(_) => None,
         })
@@ -147,7 +147,7 @@ mod tests {
             [
                 "vservo-sim-cell",
                 "vservo-joints",
-                "vservo-camera",
+                "vservo-sim-camera",
                 "vservo-tracker",
                 "vservo-controller"
             ]

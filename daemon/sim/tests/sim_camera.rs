@@ -1,7 +1,8 @@
 //! The `sim` frame source: a truth publisher in this test and the source render frames whose
 //! holes are where the camera model projects them, on the source's own timer, without heap
 //! use per frame; no truth, or a truth older than the stall time-out, is a stall. Then the
-//! `vservo-camera` process with `kind = "sim"` publishes such frames to another process.
+//! simulated cell's camera process, `vservo-sim-camera` (the camera process with this source
+//! plugged in), publishes such frames to another process.
 
 use std::mem::MaybeUninit;
 use std::path::{Path, PathBuf};
@@ -13,11 +14,12 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Vector2, Vector6};
 use vservo_camera::{CameraError, FrameSource, PixelFormat};
-use vservo_camera_driver::{SimSource, object_in_camera};
+use vservo_camera_driver::{DriverConfig, SourceConfig};
 use vservo_hil_tests::frames::{Stop, camera_counters, run_camera};
 use vservo_math::camera::Camera;
 use vservo_math::pose::isometry_from_pose_vector;
 use vservo_messages::{Outlet, Services, SimTruth, SourceKind, monotonic_now_ns, open_node};
+use vservo_sim::camera::{RenderedCamera, SimSource, object_in_camera};
 use vservo_sim::scene::Scene;
 use vservo_test_support::{CountingAllocator, counting};
 
@@ -114,6 +116,27 @@ fn assert_holes_where_projected(scene: &Scene, pose: &Isometry3<f64>, frame: &[u
     assert!(
         error < 0.5,
         "a hole is rendered {error:.3} px from where {pose:?} projects it"
+    );
+}
+
+#[test]
+fn the_shipped_sim_camera_config_loads_with_the_rendered_source() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/camera-sim.toml");
+    let config = DriverConfig::load(&path, Some(&RenderedCamera)).unwrap();
+    assert_eq!(
+        config.source,
+        SourceConfig::Sim {
+            scene: path.with_file_name("sim-scene.toml"),
+            frames_per_second: 100,
+        }
+    );
+    let text = "[service]\n[source]\nkind = \"sim\"\n[sim]\nscene = \"missing-scene.toml\"\n";
+    let error = DriverConfig::parse(text, &path, Some(&RenderedCamera))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("sim.scene") && error.contains("missing-scene.toml"),
+        "{error}"
     );
 }
 
@@ -409,7 +432,7 @@ frames_per_second = 100
 
     let scene = scene();
     let still = pose([1.0, -0.5, 30.0, 0.1, -0.05, 0.2]);
-    let mut camera = Command::new(env!("CARGO_BIN_EXE_vservo-camera"));
+    let mut camera = Command::new(env!("CARGO_BIN_EXE_vservo-sim-camera"));
     camera
         .arg("--config")
         .arg(&config)
@@ -463,7 +486,7 @@ fn the_camera_process_reports_a_stall_when_the_cell_stops() {
         ),
     )
     .unwrap();
-    let mut camera = Command::new(env!("CARGO_BIN_EXE_vservo-camera"))
+    let mut camera = Command::new(env!("CARGO_BIN_EXE_vservo-sim-camera"))
         .arg("--config")
         .arg(&config)
         .args(["--namespace", &namespace])

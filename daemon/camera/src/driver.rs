@@ -15,12 +15,11 @@ use vservo_messages::{
 };
 
 use crate::config::{DriverConfig, SourceConfig};
-use crate::sim_source::{SimSource, SimSourceError};
+use crate::{RenderedSource, SourceError};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use vservo_runtime::{SupervisionError, Supervisor, apply_realtime};
-use vservo_sim::scene::Scene;
 
 /// Errors that end the camera process.
 #[derive(Debug, thiserror::Error)]
@@ -49,10 +48,12 @@ pub enum DriverError {
         expected_height: u32,
         expected_stride: u32,
     },
-    #[error("cannot read the scene of the sim source")]
-    Scene(#[source] vservo_sim::ScenarioError),
     #[error("cannot start the sim source")]
-    Sim(#[from] SimSourceError),
+    Sim(#[source] SourceError),
+    #[error(
+        "the sim source is not in this binary: it is `vservo-sim-camera`'s, the simulated cell's camera"
+    )]
+    NoRenderedSource,
     #[error("the source wrote the frame outside the shared-memory sample")]
     WroteElsewhere,
     #[error("{connected} of {wanted} subscribers connected within {waited:?}")]
@@ -110,13 +111,14 @@ impl Shown {
     }
 }
 
-/// Opens the configured source; the `sim` source subscribes to the truth on `services` and
-/// treats a truth older than `stall_timeout` as none. Any [`FrameSource`] can be handed to
-/// [`publish_frames`].
+/// Opens the configured source; the `sim` source (the binary's `rendered`, if it has one)
+/// subscribes to the truth on `services` and treats a truth older than `stall_timeout` as
+/// none. Any [`FrameSource`] can be handed to [`publish_frames`].
 pub fn open_source(
     config: &SourceConfig,
     services: &Services<'_>,
     stall_timeout: Duration,
+    rendered: Option<&dyn RenderedSource>,
 ) -> Result<(Box<dyn FrameSource>, SourceKind), DriverError> {
     Ok(match config {
         SourceConfig::V4l2 { device, camera } => (
@@ -128,14 +130,11 @@ pub fn open_source(
             scene,
             frames_per_second,
         } => {
-            let scene = Scene::load(scene).map_err(DriverError::Scene)?;
+            let rendered = rendered.ok_or(DriverError::NoRenderedSource)?;
             (
-                Box::new(SimSource::open(
-                    services,
-                    &scene,
-                    *frames_per_second,
-                    stall_timeout,
-                )?),
+                rendered
+                    .open(scene, *frames_per_second, services, stall_timeout)
+                    .map_err(DriverError::Sim)?,
                 SourceKind::Sim,
             )
         }
@@ -321,8 +320,13 @@ fn wait_for_subscribers(
     }
 }
 
-/// The whole process: real-time options, node, frame service, source, publish loop.
-pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, DriverError> {
+/// The whole process: real-time options, node, frame service, source, publish loop;
+/// `rendered` is the binary's `sim` source, if it has one.
+pub fn run(
+    config: &DriverConfig,
+    shutdown: &Shutdown,
+    rendered: Option<&dyn RenderedSource>,
+) -> Result<DriverStats, DriverError> {
     let mut supervisor = Supervisor::start()?;
     supervisor.check_wait(
         "camera config [source] stall_timeout_ms",
@@ -335,7 +339,8 @@ pub fn run(config: &DriverConfig, shutdown: &Shutdown) -> Result<DriverStats, Dr
     }
     let services = Services::new(&node, &config.namespace);
     let frames = services.frames()?;
-    let (mut source, source_kind) = open_source(&config.source, &services, config.stall_timeout)?;
+    let (mut source, source_kind) =
+        open_source(&config.source, &services, config.stall_timeout, rendered)?;
     let format = source.format();
     let (num, den) = format.frame_interval;
     if num > 0 && Duration::from_secs_f64(f64::from(num) / f64::from(den)) >= config.stall_timeout {

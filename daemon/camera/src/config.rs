@@ -8,6 +8,8 @@ use serde::Deserialize;
 use vservo_camera::{AtEnd, CameraConfig, FileSourceConfig, PixelFormat, ReplayRate};
 use vservo_runtime::RealtimeConfig;
 
+use crate::RenderedSource;
+
 /// Errors name the file and the key (shared by every process's configuration).
 pub use vservo_runtime::ConfigFileError as ConfigError;
 
@@ -104,7 +106,7 @@ struct RawFileSource {
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawSimSource {
-    /// The scene file (vservo_sim::scene): camera model, holes, render settings.
+    /// The scene file (read by the rendered source: camera model, holes, render settings).
     scene: PathBuf,
     #[serde(default = "default_sim_rate")]
     frames_per_second: u32,
@@ -122,7 +124,8 @@ pub enum SourceConfig {
         camera: CameraConfig,
     },
     File(FileSourceConfig),
-    /// Rendered frames of the simulated cell (checked on load; read again on open).
+    /// Rendered frames of the simulated cell (checked on load by the binary's
+    /// [`RenderedSource`]; read again on open).
     Sim {
         scene: PathBuf,
         frames_per_second: u32,
@@ -145,19 +148,31 @@ pub struct DriverConfig {
     pub realtime: RealtimeConfig,
 }
 
+/// Why a binary without a rendered source refuses `kind = "sim"`.
+const NO_RENDERED_SOURCE: &str = "\"sim\" (frames rendered from the simulated cell's truth) is the source of `vservo-sim-camera`, the simulated cell's camera; this binary has the \"v4l2\" and \"file\" sources";
+
 impl DriverConfig {
     /// Reads and checks `path`; relative paths inside it are relative to its directory.
-    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
+    /// `rendered`: the binary's `sim` source, which checks the `[sim]` scene; without one,
+    /// `kind = "sim"` is an error naming `source.kind`.
+    pub fn load(
+        path: impl AsRef<Path>,
+        rendered: Option<&dyn RenderedSource>,
+    ) -> Result<Self, ConfigError> {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
             path: path.to_owned(),
             source,
         })?;
-        Self::parse(&text, path)
+        Self::parse(&text, path, rendered)
     }
 
-    /// Parses `text` as if read from `path`.
-    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+    /// Parses `text` as if read from `path` (see [`DriverConfig::load`]).
+    pub fn parse(
+        text: &str,
+        path: &Path,
+        rendered: Option<&dyn RenderedSource>,
+    ) -> Result<Self, ConfigError> {
         let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
         let invalid = |key: &str, problem: String| ConfigError::invalid(path, key, problem);
         let base = path.parent().unwrap_or(Path::new("."));
@@ -256,6 +271,9 @@ impl DriverConfig {
                 })
             }
             SourceKindConfig::Sim => {
+                let Some(rendered) = rendered else {
+                    return Err(invalid("source.kind", NO_RENDERED_SOURCE.into()));
+                };
                 let sim = raw.sim.ok_or_else(|| {
                     invalid("sim", "source.kind = \"sim\" needs a [sim] table".into())
                 })?;
@@ -266,8 +284,9 @@ impl DriverConfig {
                     ));
                 }
                 let scene = base.join(sim.scene);
-                vservo_sim::scene::Scene::load(&scene)
-                    .map_err(|error| invalid("sim.scene", error.to_string()))?;
+                rendered
+                    .check_scene(&scene)
+                    .map_err(|problem| invalid("sim.scene", problem))?;
                 SourceConfig::Sim {
                     scene,
                     frames_per_second: sim.frames_per_second,
@@ -313,7 +332,7 @@ frames_per_second = 100
     #[test]
     fn a_file_source_config_resolves_the_directory_next_to_the_file() {
         let config =
-            DriverConfig::parse(FILE_CONFIG, Path::new("/etc/vservo/camera.toml")).unwrap();
+            DriverConfig::parse(FILE_CONFIG, Path::new("/etc/vservo/camera.toml"), None).unwrap();
         assert_eq!(config.namespace, "test");
         assert_eq!(config.stall_timeout, Duration::from_millis(50));
         assert_eq!(
@@ -328,7 +347,7 @@ frames_per_second = 100
     }
 
     fn error_of(text: &str) -> String {
-        DriverConfig::parse(text, Path::new("cam.toml"))
+        DriverConfig::parse(text, Path::new("cam.toml"), None)
             .unwrap_err()
             .to_string()
     }
@@ -360,16 +379,40 @@ frames_per_second = 100
     #[test]
     fn the_shipped_config_is_valid() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/camera.toml");
-        let config = DriverConfig::load(&path).unwrap();
+        let config = DriverConfig::load(&path, None).unwrap();
         assert_eq!(config.namespace, vservo_messages::DEFAULT_NAMESPACE);
         assert!(matches!(config.source, SourceConfig::V4l2 { .. }));
     }
 
+    /// A stand-in for the simulator's source: a scene is valid when its file exists.
+    struct Existing;
+
+    impl RenderedSource for Existing {
+        fn check_scene(&self, scene: &Path) -> Result<(), String> {
+            if scene.is_file() {
+                Ok(())
+            } else {
+                Err(format!("cannot read {}", scene.display()))
+            }
+        }
+
+        fn open(
+            &self,
+            _: &Path,
+            _: u32,
+            _: &vservo_messages::Services<'_>,
+            _: Duration,
+        ) -> Result<Box<dyn vservo_camera::FrameSource>, crate::SourceError> {
+            Err("not in this test".into())
+        }
+    }
+
     #[test]
-    fn a_sim_source_config_loads_its_scene() {
+    fn a_sim_source_config_is_checked_by_the_binary_s_rendered_source() {
         let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
         let text = "[service]\n[source]\nkind = \"sim\"\n[sim]\nscene = \"sim-scene.toml\"\n";
-        let config = DriverConfig::parse(text, &config_dir.join("camera.toml")).unwrap();
+        let path = config_dir.join("camera.toml");
+        let config = DriverConfig::parse(text, &path, Some(&Existing)).unwrap();
         assert_eq!(
             config.source,
             SourceConfig::Sim {
@@ -377,15 +420,32 @@ frames_per_second = 100
                 frames_per_second: 100,
             }
         );
-        let error = error_of(&text.replace("sim-scene.toml", "missing-scene.toml"));
+        let error_with = |text: &str| {
+            DriverConfig::parse(text, Path::new("cam.toml"), Some(&Existing))
+                .unwrap_err()
+                .to_string()
+        };
+        let error = error_with(&text.replace("sim-scene.toml", "missing-scene.toml"));
         assert!(
             error.contains("sim.scene") && error.contains("missing-scene.toml"),
             "{error}"
         );
-        let error = error_of(&format!("{text}frames_per_second = 0\n"));
+        let error = error_with(&format!("{text}frames_per_second = 0\n"));
         assert!(error.contains("sim.frames_per_second"), "{error}");
-        let error = error_of("[service]\n[source]\nkind = \"sim\"\n");
+        let error = error_with("[service]\n[source]\nkind = \"sim\"\n");
         assert!(error.contains("`sim`"), "{error}");
+    }
+
+    #[test]
+    fn without_a_rendered_source_sim_is_refused_naming_the_binary_that_has_it() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/camera-sim.toml");
+        let error = DriverConfig::load(&path, None).unwrap_err().to_string();
+        assert!(
+            error.contains("camera-sim.toml")
+                && error.contains("source.kind")
+                && error.contains("vservo-sim-camera"),
+            "{error}"
+        );
     }
 
     #[test]
@@ -409,6 +469,7 @@ formats = ["MJPG"]
         let config = DriverConfig::parse(
             &text.replace("[\"MJPG\"]", "[\"YUYV\"]"),
             Path::new("c.toml"),
+            None,
         )
         .unwrap();
         let SourceConfig::V4l2 { camera, device } = config.source else {

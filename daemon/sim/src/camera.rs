@@ -1,4 +1,7 @@
-//! The `sim` frame source: the rendered eye-in-hand camera of the simulated cell.
+//! The `sim` frame source: the rendered eye-in-hand camera of the simulated cell, a
+//! `FrameSource` ([`SimSource`]) and, as [`RenderedCamera`], the camera process's `sim`
+//! source: `vservo-sim-camera` is the camera process (`vservo_camera_driver`) with it plugged
+//! in, so the production `vservo-camera` links nothing of the simulator.
 //!
 //! It subscribes to `SIM_TRUTH` (the object's pose in the camera, published by the cell once
 //! per cell period, the state held until the next) and exposes on its own absolute-deadline
@@ -28,21 +31,26 @@
 //! [`FrameSource::next_frame`] and the subscriber are made at start-up.
 
 use std::mem::MaybeUninit;
+use std::path::Path;
 use std::time::Duration;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use vservo_camera::{CameraError, Frame, FrameFormat, FrameInfo, FrameSource, PixelFormat};
+use vservo_camera_driver::{RenderedSource, SourceError};
 use vservo_messages::{
     Inlet, MessageError, Services, SimTruth, drain, monotonic_now_ns, wait_for_notification,
 };
-use vservo_sim::render::Renderer;
-use vservo_sim::scene::Scene;
+
+use crate::render::Renderer;
+use crate::scene::Scene;
 
 /// Why the `sim` source could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum SimSourceError {
+    #[error("cannot read the scene of the sim source")]
+    Scene(#[source] crate::ScenarioError),
     #[error("cannot build the renderer for the scene")]
-    Render(#[from] vservo_sim::render::RenderError),
+    Render(#[from] crate::render::RenderError),
     #[error(transparent)]
     Messages(#[from] MessageError),
     #[error("frames_per_second must be at least 1")]
@@ -335,5 +343,34 @@ impl FrameSource for SimSource {
         let frame = unsafe { &mut *(destination as *mut [MaybeUninit<u8>] as *mut [u8]) };
         let info = self.render_next(timeout, frame)?;
         Ok((info, frame))
+    }
+}
+
+/// [`SimSource`] as the camera process's `sim` source (`[source] kind = "sim"`): the scene
+/// file is read when the configuration is loaded, and again when the source opens.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RenderedCamera;
+
+impl RenderedSource for RenderedCamera {
+    fn check_scene(&self, scene: &Path) -> Result<(), String> {
+        Scene::load(scene)
+            .map(|_| ())
+            .map_err(|error| error.to_string())
+    }
+
+    fn open(
+        &self,
+        scene: &Path,
+        frames_per_second: u32,
+        services: &Services<'_>,
+        stall_timeout: Duration,
+    ) -> Result<Box<dyn FrameSource>, SourceError> {
+        let scene = Scene::load(scene).map_err(SimSourceError::Scene)?;
+        Ok(Box::new(SimSource::open(
+            services,
+            &scene,
+            frames_per_second,
+            stall_timeout,
+        )?))
     }
 }
