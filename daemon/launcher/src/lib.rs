@@ -19,6 +19,7 @@
 mod config;
 mod plan;
 mod readiness;
+pub mod sibling;
 mod stack;
 mod stop;
 

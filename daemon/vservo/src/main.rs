@@ -1,17 +1,17 @@
-//! `vservo`: the operator-facing entry point: `vservo sim` (one-process simulation),
-//! `vservo up` (start and supervise the processes of a cell, daemon/launcher) and
-//! `vservo demo` (the simulated cell through the chapter's sequence, measured).
-
-mod demo;
+//! `vservo`: the operator-facing entry point: `vservo up` (start and supervise the processes
+//! of a cell, daemon/launcher), and `vservo sim` (one-process simulation) and `vservo demo`
+//! (the simulated cell through the chapter's sequence, measured), which are the simulator's
+//! tools: `vservo` runs the executable `vservo-sim` or `vservo-demo` for them (next to it or
+//! on PATH; under cargo, built first), so that this binary — installed on the cell PC —
+//! links nothing of the simulator.
 
 use clap::{Parser, Subcommand};
+use std::ffi::OsString;
+use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use vservo_launcher::sibling;
 use vservo_launcher::{LaunchError, LauncherConfig, Plan, StopFlag, UpOptions, start};
-use vservo_math::servo::LawKind;
-use vservo_sim::output::write_outputs;
-use vservo_sim::runner::{Summary, run};
-use vservo_sim::scenario::Scenario;
 
 #[derive(Parser)]
 #[command(
@@ -26,17 +26,13 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run a scenario through the whole loop in one process and write summary, trace and plots.
+    /// Run a scenario through the whole loop in one process and write summary, trace and
+    /// plots (`vservo sim --help`: the options of `vservo-sim`, which runs it).
+    #[command(disable_help_flag = true)]
     Sim {
-        /// Scenario file (TOML), e.g. config/scenarios/seed-general.toml.
-        #[arg(long)]
-        scenario: PathBuf,
-        /// Law to run (overrides the scenario's `law`).
-        #[arg(long, value_parser = parse_law)]
-        law: Option<LawKind>,
-        /// Output folder (default: out/<scenario name>-<law>).
-        #[arg(long)]
-        out: Option<PathBuf>,
+        /// `--scenario FILE [--law pbvs|ibvs|hvs] [--out DIR]`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
     },
     /// Start the processes listed in vservo.toml in order, supervise them until SIGTERM or
     /// Ctrl-C, then stop them in reverse order (see docs/running.md).
@@ -44,7 +40,8 @@ enum Command {
         /// The launcher configuration.
         #[arg(long, default_value = "config/vservo.toml")]
         config: PathBuf,
-        /// Also start the simulated cell (the `sim_only` processes) and use `sim_config` files.
+        /// Also start the simulated cell (the `sim_only` processes) and use `sim_binary` and
+        /// `sim_config`.
         #[arg(long)]
         sim: bool,
         /// iceoryx2 namespace for every process (overrides the file's `namespace`).
@@ -53,81 +50,20 @@ enum Command {
     },
     /// Bring up the simulated cell and run the chapter's sequence (general motion and the
     /// retreat case under PBVS, IBVS and HVS, a moving target), measured on ground truth;
-    /// prints a summary table and writes summary.json, CSVs and plots (docs/running.md).
+    /// prints a summary table and writes summary.json, CSVs and plots (docs/running.md;
+    /// `vservo demo --help`: the options of `vservo-demo`, which runs it).
+    #[command(disable_help_flag = true)]
     Demo {
-        /// The launcher configuration.
-        #[arg(long, default_value = "config/vservo.toml")]
-        config: PathBuf,
-        /// Output folder.
-        #[arg(long, default_value = "out/demo")]
-        out: PathBuf,
-        /// Only the general motion under PBVS (a smoke test).
-        #[arg(long)]
-        quick: bool,
-        /// iceoryx2 namespace for every process (overrides the file's `namespace`); also
-        /// names the simulated cell's user-space CAN bus.
-        #[arg(long)]
-        namespace: Option<String>,
-        /// Do not build the stack's binaries through cargo, even when run by cargo.
-        #[arg(long)]
-        no_build: bool,
+        /// `[--config FILE] [--out DIR] [--quick] [--namespace NS] [--no-build]`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<OsString>,
     },
-}
-
-fn parse_law(s: &str) -> Result<LawKind, String> {
-    s.parse()
-        .map_err(|e: vservo_math::servo::UnknownLaw| format!("`{s}`: {e}"))
 }
 
 fn main() -> ExitCode {
     match Cli::parse().command {
-        Command::Demo {
-            config,
-            out,
-            quick,
-            namespace,
-            no_build,
-        } => {
-            if std::env::var_os("RUST_LOG").is_none() {
-                // SAFETY: no other thread runs yet. Warnings only, from the demo and from
-                // the processes it starts (they inherit it), so the progress lines stay
-                // readable; RUST_LOG=info shows everything.
-                unsafe { std::env::set_var("RUST_LOG", "warn") };
-            }
-            vservo_runtime::shell::init_logging();
-            let options = demo::DemoOptions {
-                config,
-                out,
-                quick,
-                namespace,
-                build: !no_build,
-            };
-            match demo::run(&options) {
-                Ok(outcome) if outcome.failed.is_empty() => ExitCode::SUCCESS,
-                Ok(outcome) => {
-                    eprintln!(
-                        "vservo demo: did not converge: {}",
-                        outcome.failed.join(", ")
-                    );
-                    ExitCode::FAILURE
-                }
-                Err(demo::DemoError::Interrupted) => {
-                    eprintln!("vservo demo: interrupted; the stack was stopped");
-                    ExitCode::from(130)
-                }
-                Err(e) => {
-                    eprintln!("vservo demo: {}", vservo_runtime::shell::error_chain(&e));
-                    ExitCode::FAILURE
-                }
-            }
-        }
-        Command::Sim { scenario, law, out } => match sim(&scenario, law, out) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("vservo sim: {e}");
-                ExitCode::FAILURE
-            }
-        },
+        Command::Sim { args } => tool("sim", "vservo-sim", &args),
+        Command::Demo { args } => tool("demo", "vservo-demo", &args),
         Command::Up {
             config,
             sim,
@@ -150,6 +86,45 @@ fn main() -> ExitCode {
             }
         }
     }
+}
+
+/// Runs `vservo <subcommand> args` as `binary args` in this process's place (exec: its exit
+/// status, its signals): the executable next to `vservo`, else on PATH. Run by cargo from
+/// this workspace's target folder, it is built first, through the same cargo and profile.
+fn tool(subcommand: &str, binary: &str, args: &[OsString]) -> ExitCode {
+    let dir = sibling::own_dir();
+    let name = [binary.to_owned()];
+    if dir.as_deref().and_then(sibling::profile_of).is_some()
+        && let Err(error) = sibling::cargo_build(&name, dir.as_deref(), |command| {
+            eprintln!("vservo {subcommand}: building {binary}: {command}");
+        })
+    {
+        eprintln!(
+            "vservo {subcommand}: {}",
+            vservo_runtime::shell::error_chain(&error)
+        );
+        return ExitCode::FAILURE;
+    }
+    let Some(executable) = sibling::find(binary, dir.as_deref()) else {
+        let searched = dir.map_or_else(
+            || "PATH".to_owned(),
+            |dir| format!("{} and on PATH", dir.display()),
+        );
+        eprintln!(
+            "vservo {subcommand}: `{binary}` (the simulator's tool that runs it) not found in {searched}; build it with `{}`",
+            sibling::build_command(&name, None).join(" ")
+        );
+        return ExitCode::FAILURE;
+    };
+    let error = std::process::Command::new(&executable)
+        .arg0(format!("vservo {subcommand}"))
+        .args(args)
+        .exec();
+    eprintln!(
+        "vservo {subcommand}: cannot run {}: {error}",
+        executable.display()
+    );
+    ExitCode::FAILURE
 }
 
 /// Runs the stack until SIGTERM/SIGINT (exit 0) or until it fails (the error names the
@@ -177,45 +152,4 @@ fn up(config: &std::path::Path, options: UpOptions) -> Result<(), LaunchError> {
         );
     }
     Ok(())
-}
-
-fn sim(
-    path: &std::path::Path,
-    law: Option<LawKind>,
-    out: Option<PathBuf>,
-) -> Result<(), vservo_sim::SimError> {
-    let scenario = Scenario::load(path)?;
-    let law = law.unwrap_or(scenario.file.law);
-    let out = out.unwrap_or_else(|| {
-        PathBuf::from("out").join(format!("{}-{}", scenario.file.name, law.name()))
-    });
-    let result = run(&scenario, law)?;
-    let files = write_outputs(&out, &scenario, &result)?;
-    print_summary(&scenario.file.name, &result.summary);
-    println!("wrote {} files to {}", files.len(), out.display());
-    Ok(())
-}
-
-fn print_summary(name: &str, s: &Summary) {
-    let settle = s
-        .settle_time_s
-        .map_or("never".to_owned(), |t| format!("{t:.2} s"));
-    println!("scenario {name}  law {}  robot {}", s.law, s.robot);
-    println!("  converged            {}", s.converged);
-    println!("  settle time          {settle}");
-    println!("  final pixel RMS      {:.3} px", s.final_pixel_rms);
-    println!(
-        "  final translation    {:.4} cm",
-        s.final_translation_error_cm
-    );
-    println!(
-        "  final rotation       {:.5} rad",
-        s.final_rotation_error_rad
-    );
-    println!("  max retreat          {:.3} cm", s.max_retreat_cm);
-    println!("  min visible features {}", s.min_visible_features);
-    println!(
-        "  steps                {} ({:.1} µs estimator + law each)",
-        s.steps, s.mean_step_us
-    );
 }

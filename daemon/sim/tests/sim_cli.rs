@@ -1,10 +1,11 @@
-//! `vservo sim` as an operator runs it: the files it writes, and its errors.
+//! `vservo sim` as an operator runs it (the `vservo-sim` binary `vservo sim` runs): the files
+//! it writes, and its errors.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-fn vservo() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_vservo"))
+fn vservo_sim() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vservo-sim"))
 }
 
 fn scenario(name: &str) -> PathBuf {
@@ -22,8 +23,8 @@ fn temp_dir(tag: &str) -> PathBuf {
 #[test]
 fn sim_writes_summary_trace_and_plots() {
     let out = temp_dir("ok");
-    let status = vservo()
-        .args(["sim", "--law", "ibvs", "--scenario"])
+    let status = vservo_sim()
+        .args(["--law", "ibvs", "--scenario"])
         .arg(scenario("seed-general.toml"))
         .arg("--out")
         .arg(&out)
@@ -74,8 +75,8 @@ fn sim_writes_summary_trace_and_plots() {
 #[test]
 fn bad_input_fails_with_one_clear_line_and_writes_nothing() {
     let out = temp_dir("bad");
-    let missing = vservo()
-        .args(["sim", "--scenario", "no/such/file.toml", "--out"])
+    let missing = vservo_sim()
+        .args(["--scenario", "no/such/file.toml", "--out"])
         .arg(&out)
         .output()
         .unwrap();
@@ -87,8 +88,8 @@ fn bad_input_fails_with_one_clear_line_and_writes_nothing() {
     );
     assert!(!out.exists(), "nothing is written for a failed run");
 
-    let law = vservo()
-        .args(["sim", "--law", "rrmc", "--scenario"])
+    let law = vservo_sim()
+        .args(["--law", "rrmc", "--scenario"])
         .arg(scenario("seed-general.toml"))
         .output()
         .unwrap();

@@ -1,8 +1,9 @@
-//! `vservo demo --quick` on the real simulated cell (every process separate, the user-space
-//! CAN bus), in its own namespace: exit 0, the summary says the general motion converged
-//! under PBVS on ground truth, and the CSV and plots are there. Needs the stack's binaries
-//! next to `vservo` (`cargo test --workspace` builds them; the demo names the missing ones
-//! and the command that builds them).
+//! `vservo demo --quick` (the `vservo-demo` binary `vservo demo` runs) on the real simulated
+//! cell (every process separate, the user-space CAN bus), in its own namespace: exit 0, the
+//! summary says the general motion converged under PBVS on ground truth, and the CSV and
+//! plots are there. Needs the stack's binaries next to `vservo-demo` (`cargo test
+//! --workspace` builds them; the demo names the missing ones and the command that builds
+//! them).
 
 use std::path::Path;
 use std::process::Command;
@@ -13,8 +14,8 @@ fn quick_demo_converges_and_writes_summary_csv_and_plots() {
     let out = std::env::temp_dir().join(&namespace);
     let _ = std::fs::remove_dir_all(&out);
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/vservo.toml");
-    let output = Command::new(env!("CARGO_BIN_EXE_vservo"))
-        .args(["demo", "--quick", "--no-build", "--namespace", &namespace])
+    let output = Command::new(env!("CARGO_BIN_EXE_vservo-demo"))
+        .args(["--quick", "--no-build", "--namespace", &namespace])
         .arg("--config")
         .arg(&config)
         .arg("--out")
