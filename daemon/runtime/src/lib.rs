@@ -12,6 +12,6 @@ pub mod supervision;
 pub use config_file::{ConfigFileError, read_toml};
 pub use realtime::{RealtimeConfig, RealtimeReport, apply_realtime};
 pub use supervision::{
-    FAULT_INJECTION_ENV, Heartbeat, STALL_LOOP_ON_SIGUSR2, StatusLine, SupervisionError,
-    Supervisor, Watchdog, notify_ready, notify_status, notify_stopping,
+    FAULT_INJECTION_BUILT, FAULT_INJECTION_ENV, Heartbeat, STALL_LOOP_ON_SIGUSR2, StatusLine,
+    SupervisionError, Supervisor, Watchdog, notify_ready, notify_status, notify_stopping,
 };

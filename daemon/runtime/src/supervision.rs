@@ -143,12 +143,17 @@ impl Drop for Watchdog {
 }
 
 /// The environment variable of the fault-injection test hook (docs/cell-pc.md): read once
-/// at start-up by [`Supervisor::start`]; unset in production.
+/// at start-up by [`Supervisor::start`]. The hook is compiled in only with the cargo feature
+/// `fault-injection`, which only tests enable (their dev-dependencies); a binary built
+/// without it — every production binary — refuses to start when the variable is set.
 pub const FAULT_INJECTION_ENV: &str = "VSERVO_FAULT_INJECTION";
 /// Its one fault: after SIGUSR2 the loop blocks forever at its next [`Supervisor::beat`]
 /// while the watchdog thread lives on, so that only the service manager's watchdog (not a
 /// crash) ends the process.
 pub const STALL_LOOP_ON_SIGUSR2: &str = "stall-loop-on-sigusr2";
+
+/// Whether this build has the fault-injection hook (the `fault-injection` feature).
+pub const FAULT_INJECTION_BUILT: bool = cfg!(feature = "fault-injection");
 
 /// How often the status line is refreshed under systemd.
 const STATUS_PERIOD: Duration = Duration::from_secs(2);
@@ -158,6 +163,10 @@ const STATUS_PERIOD: Duration = Duration::from_secs(2);
 pub enum SupervisionError {
     #[error("${FAULT_INJECTION_ENV}={0:?}: unknown (the only one is {STALL_LOOP_ON_SIGUSR2:?})")]
     UnknownFault(String),
+    #[error(
+        "${FAULT_INJECTION_ENV}={0:?} is set, but this binary has no fault-injection hook (a test-only cargo feature, `vservo-runtime/fault-injection`); unset it"
+    )]
+    FaultInjectionNotBuilt(String),
     #[error("installing the SIGUSR2 fault-injection handler failed")]
     Signal(#[source] std::io::Error),
     #[error(
@@ -182,27 +191,24 @@ pub struct Supervisor {
     watchdog: Option<Watchdog>,
     status_line: Arc<Mutex<Option<StatusLine>>>,
     _status: Option<StatusThread>,
+    #[cfg(feature = "fault-injection")]
     stall: Option<Arc<AtomicBool>>,
     stopping: AtomicBool,
 }
 
 impl Supervisor {
-    /// Starts the watchdog thread when systemd asked for one (`WATCHDOG_USEC`) and installs
-    /// the fault-injection hook when [`FAULT_INJECTION_ENV`] asks for it.
+    /// Starts the watchdog thread when systemd asked for one (`WATCHDOG_USEC`) and, in a
+    /// build with the `fault-injection` feature, installs the hook when
+    /// [`FAULT_INJECTION_ENV`] asks for it (without the feature the variable is an error).
     pub fn start() -> Result<Self, SupervisionError> {
-        let stall = match std::env::var(FAULT_INJECTION_ENV) {
-            Ok(fault) if fault == STALL_LOOP_ON_SIGUSR2 => {
-                let flag = Arc::new(AtomicBool::new(false));
-                signal_hook::flag::register(signal_hook::consts::SIGUSR2, flag.clone())
-                    .map_err(SupervisionError::Signal)?;
-                tracing::warn!(
-                    "test hook {FAULT_INJECTION_ENV}={STALL_LOOP_ON_SIGUSR2}: SIGUSR2 stalls the loop"
-                );
-                Some(flag)
-            }
-            Ok(fault) if !fault.is_empty() => return Err(SupervisionError::UnknownFault(fault)),
-            _ => None,
-        };
+        #[cfg(feature = "fault-injection")]
+        let stall = fault_hook()?;
+        #[cfg(not(feature = "fault-injection"))]
+        if let Ok(fault) = std::env::var(FAULT_INJECTION_ENV)
+            && !fault.is_empty()
+        {
+            return Err(SupervisionError::FaultInjectionNotBuilt(fault));
+        }
         // Both threads start here, before the process applies its real-time options to the
         // calling thread, so they stay in the normal scheduling class.
         let heartbeat = Heartbeat::new();
@@ -218,6 +224,7 @@ impl Supervisor {
             watchdog,
             status_line,
             _status: status,
+            #[cfg(feature = "fault-injection")]
             stall,
             stopping: AtomicBool::new(false),
         })
@@ -234,10 +241,11 @@ impl Supervisor {
         }
     }
 
-    /// One loop iteration done: a relaxed atomic add (and, with the test hook armed, a
+    /// One loop iteration done: a relaxed atomic add (and, in a build with the test hook, a
     /// relaxed load) — no allocation, no system call.
     #[inline]
     pub fn beat(&self) {
+        #[cfg(feature = "fault-injection")]
         if let Some(stall) = &self.stall
             && stall.load(Ordering::Relaxed)
         {
@@ -288,8 +296,18 @@ impl std::fmt::Debug for Supervisor {
         f.debug_struct("Supervisor")
             .field("beats", &self.heartbeat.count())
             .field("watchdog", &self.watchdog)
-            .field("fault_injection", &self.stall.is_some())
+            .field("fault_injection", &self.fault_hook_armed())
             .finish_non_exhaustive()
+    }
+}
+
+impl Supervisor {
+    /// Whether the fault-injection hook is armed (never without the feature).
+    fn fault_hook_armed(&self) -> bool {
+        #[cfg(feature = "fault-injection")]
+        return self.stall.is_some();
+        #[cfg(not(feature = "fault-injection"))]
+        false
     }
 }
 
@@ -299,6 +317,25 @@ impl Drop for Supervisor {
     }
 }
 
+/// The hook [`FAULT_INJECTION_ENV`] asks for: the SIGUSR2 flag, or none.
+#[cfg(feature = "fault-injection")]
+fn fault_hook() -> Result<Option<Arc<AtomicBool>>, SupervisionError> {
+    match std::env::var(FAULT_INJECTION_ENV) {
+        Ok(fault) if fault == STALL_LOOP_ON_SIGUSR2 => {
+            let flag = Arc::new(AtomicBool::new(false));
+            signal_hook::flag::register(signal_hook::consts::SIGUSR2, flag.clone())
+                .map_err(SupervisionError::Signal)?;
+            tracing::warn!(
+                "test hook {FAULT_INJECTION_ENV}={STALL_LOOP_ON_SIGUSR2}: SIGUSR2 stalls the loop"
+            );
+            Ok(Some(flag))
+        }
+        Ok(fault) if !fault.is_empty() => Err(SupervisionError::UnknownFault(fault)),
+        _ => Ok(None),
+    }
+}
+
+#[cfg(feature = "fault-injection")]
 #[cold]
 fn stall_forever() -> ! {
     tracing::error!("test hook: SIGUSR2 received, the loop stalls now (watchdog thread alive)");
@@ -368,8 +405,19 @@ impl Drop for StatusThread {
 mod tests {
     use super::*;
 
+    /// Held by every test that starts a supervisor or sets [`FAULT_INJECTION_ENV`]: the
+    /// variable is process-wide and read by `Supervisor::start`.
+    static ENVIRONMENT: Mutex<()> = Mutex::new(());
+
+    fn environment() -> std::sync::MutexGuard<'static, ()> {
+        ENVIRONMENT
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
     #[test]
     fn a_wait_beyond_half_the_watchdog_is_refused() {
+        let _environment = environment();
         let mut supervisor = Supervisor::start().expect("no fault injection asked for");
         assert!(
             supervisor
@@ -438,9 +486,26 @@ mod tests {
         }
     }
 
+    #[cfg(not(feature = "fault-injection"))]
+    #[test]
+    fn without_the_feature_the_fault_variable_is_refused() {
+        let _environment = environment();
+        // SAFETY (env): the other tests that read or write it wait for `ENVIRONMENT`.
+        unsafe { std::env::set_var(FAULT_INJECTION_ENV, STALL_LOOP_ON_SIGUSR2) };
+        let result = Supervisor::start();
+        unsafe { std::env::remove_var(FAULT_INJECTION_ENV) };
+        let error = result.expect_err("refused").to_string();
+        assert!(
+            error.contains(FAULT_INJECTION_ENV) && error.contains("fault-injection"),
+            "{error}"
+        );
+    }
+
+    #[cfg(feature = "fault-injection")]
     #[test]
     fn the_fault_hook_stalls_the_loop_on_sigusr2_and_the_watchdog_stops_pinging() {
-        // SAFETY (env): no other test of this binary reads or writes this variable.
+        let _environment = environment();
+        // SAFETY (env): the other tests that read or write it wait for `ENVIRONMENT`.
         unsafe { std::env::set_var(FAULT_INJECTION_ENV, "stall-everything") };
         assert!(matches!(
             Supervisor::start(),
