@@ -4,7 +4,8 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
-cargo build --release -q -p vservo
+# `vservo sim` runs the simulator's tool vservo-sim, next to vservo: both are built.
+cargo build --release -q --bin vservo --bin vservo-sim
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
 printf '| scenario | law | converged | settle (s) | final px RMS | final transl. (cm) | final rot. (rad) | max retreat (cm) | min visible |\n'
