@@ -8,17 +8,9 @@ use common::{Cell, request, shipped_config};
 use vservo_controller::{Command, Controller};
 use vservo_math::servo::LawKind;
 use vservo_messages::{ControllerState, OperatorCommand, TrackingState};
-use vservo_test_support::{CountingAllocator, counting};
+use vservo_test_support::counting;
 
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
-
-#[test]
-fn the_counter_sees_allocations() {
-    let (v, count) = counting(|| vec![1u8; 64]);
-    assert_eq!(v.len(), 64);
-    assert!(count >= 1);
-}
+vservo_test_support::count_allocations!();
 
 #[test]
 fn steps_do_not_allocate() {

@@ -6,7 +6,7 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{Cell, SEED_GOAL, request, shipped_config};
@@ -14,23 +14,15 @@ use vservo_messages::{
     CameraVelocity, ControllerState, JointSetpoint, OperatorCommand, OperatorRequest,
     OperatorResponse, Services, monotonic_now_ns, open_node,
 };
+use vservo_test_support::{KillOnDrop, unique_name};
 
 const PATIENCE: Duration = Duration::from_secs(20);
 
-struct Process(Child);
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn the_process_serves_status_and_publishes_set_points_per_frame() {
-    let namespace = format!("ctl-test-{}", std::process::id());
+    let namespace = unique_name("controller", "process");
     let config_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/controller.toml");
-    let mut process = Process(
+    let mut process = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_vservo-controller"))
             .arg("--config")
             .arg(&config_path)
@@ -189,15 +181,6 @@ fn the_process_serves_status_and_publishes_set_points_per_frame() {
     assert_eq!(status.state, ControllerState::Idle as u32);
     assert_eq!(status.last_reason.as_str(), "operator stop");
 
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(process.0.id() as i32, libc::SIGTERM) };
-    let started = Instant::now();
-    let status = loop {
-        if let Some(status) = process.0.try_wait().unwrap() {
-            break status;
-        }
-        assert!(started.elapsed() < PATIENCE, "no exit after SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = process.terminate(PATIENCE).status;
     assert!(status.success(), "{status:?}");
 }

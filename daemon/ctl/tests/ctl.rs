@@ -1,7 +1,6 @@
 //! `vservoctl` against a fake controller: a thread with its own iceoryx2 node serving the
 //! operator service in a namespace of its own, recording every request it receives.
 
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -12,10 +11,7 @@ use vservo_messages::{
     ControllerState, ControllerStatus, GoalKind, JointState, JointStreamState, LatencyStatistics,
     LawCode, OperatorCommand, OperatorRequest, OperatorResponse, Services, Text, open_node,
 };
-
-fn namespace(test: &str) -> String {
-    format!("vservo-ctl-test-{}-{test}", std::process::id())
-}
+use vservo_test_support::{ScratchDir, unique_name};
 
 type Handler = dyn Fn(&OperatorRequest) -> OperatorResponse + Send;
 
@@ -146,19 +142,12 @@ fn ctl(namespace: &str, args: &[&str]) -> Result<vservo_ctl::Output, CtlError> {
     run(all)
 }
 
-fn scratch_file(name: &str, contents: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("vservo-ctl-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let path = dir.join(name);
-    std::fs::write(&path, contents).unwrap();
-    path
-}
-
 #[test]
 fn every_command_sends_its_request_fields() {
-    let namespace = namespace("fields");
+    let namespace = unique_name("ctl", "fields");
     let controller = FakeController::start(&namespace, false, Box::new(accept));
-    let features = scratch_file(
+    let scratch = ScratchDir::new("ctl", "fields");
+    let features = scratch.write(
         "goal.txt",
         "# the seed goal, model order\n0.1 0.1\n0.1 -0.1\n-0.1 0.1\n-0.1 -0.1\n0 0 # centre\n",
     );
@@ -212,7 +201,7 @@ fn every_command_sends_its_request_fields() {
 
 #[test]
 fn status_renders_as_a_table_and_as_json() {
-    let namespace = namespace("status");
+    let namespace = unique_name("ctl", "status");
     let _controller = FakeController::start(&namespace, false, Box::new(accept));
 
     let table = ctl(&namespace, &["status"]).unwrap().text;
@@ -268,7 +257,7 @@ fn status_renders_as_a_table_and_as_json() {
 
 #[test]
 fn a_refusal_is_an_error_with_the_controllers_reason() {
-    let namespace = namespace("refused");
+    let namespace = unique_name("ctl", "refused");
     let controller = FakeController::start(
         &namespace,
         false,
@@ -289,7 +278,7 @@ fn a_refusal_is_an_error_with_the_controllers_reason() {
 
 #[test]
 fn no_controller_says_vservo_is_not_running() {
-    let namespace = namespace("down");
+    let namespace = unique_name("ctl", "down");
     let error = ctl(&namespace, &["status"]).unwrap_err();
     assert_eq!(error.exit_code(), exit::NOT_RUNNING);
     assert_eq!(
@@ -300,7 +289,7 @@ fn no_controller_says_vservo_is_not_running() {
 
 #[test]
 fn a_silent_controller_is_a_time_out() {
-    let namespace = namespace("silent");
+    let namespace = unique_name("ctl", "silent");
     let _controller = FakeController::start(&namespace, true, Box::new(accept));
     let start = Instant::now();
     let error = run([
@@ -319,9 +308,10 @@ fn a_silent_controller_is_a_time_out() {
 
 #[test]
 fn bad_input_is_one_line_and_sends_nothing() {
-    let namespace = namespace("bad");
+    let namespace = unique_name("ctl", "bad");
     let controller = FakeController::start(&namespace, false, Box::new(accept));
-    let short = scratch_file("short.txt", "0.1 0.1\n0.1 -0.1\n0.2\n");
+    let scratch = ScratchDir::new("ctl", "bad");
+    let short = scratch.write("short.txt", "0.1 0.1\n0.1 -0.1\n0.2\n");
     let missing = std::env::temp_dir().join("vservo-ctl-test-no-such-file.txt");
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["frobnicate"], "unrecognized subcommand 'frobnicate'"),
@@ -397,7 +387,12 @@ fn help_is_available_everywhere() {
 #[test]
 fn the_binary_prints_one_line_and_exits_with_the_code() {
     let output = std::process::Command::new(env!("CARGO_BIN_EXE_vservoctl"))
-        .args(["--namespace", &namespace("binary"), "status", "--json"])
+        .args([
+            "--namespace",
+            &unique_name("ctl", "binary"),
+            "status",
+            "--json",
+        ])
         .output()
         .unwrap();
     assert_eq!(output.status.code(), Some(i32::from(exit::NOT_RUNNING)));

@@ -25,6 +25,7 @@ use vservo_joints_rig::Controller;
 use vservo_math::robot::JointLag;
 use vservo_messages::{JointStreamState, Services, Shutdown, monotonic_now_ns, open_node};
 use vservo_sim::amplifier::cell::SimulatedJoints;
+use vservo_test_support::unique_name;
 
 const STEADY: u64 = 60;
 const BURST: u64 = 5;
@@ -58,8 +59,7 @@ fn ms(ns: u64) -> f64 {
 
 #[test]
 fn sync_follows_the_set_points_keeps_its_spacing_and_falls_back_to_the_timer() {
-    let id = std::process::id();
-    let namespace = format!("vservo-test-frame-sync-{id}");
+    let namespace = unique_name("joints", "frame-sync");
     let config = config();
     let period = config.cycle_ns();
     let grace = config.fallback_grace_ns();

@@ -19,6 +19,7 @@ use vservo_joints_rig::{Children, Controller, Stream, follow_hold_stop};
 use vservo_math::robot::JointLag;
 use vservo_messages::{JointState, JointStreamState, monotonic_now_ns};
 use vservo_sim::amplifier::cell::SimulatedJoints;
+use vservo_test_support::{ScratchDir, unique_name};
 
 /// Only reached when the exchange is broken; never an assertion on timing.
 const PATIENCE: Duration = Duration::from_secs(60);
@@ -66,7 +67,8 @@ fn write_config(directory: &Path, bus: &str) -> PathBuf {
 struct Rig {
     bus: String,
     namespace: String,
-    directory: PathBuf,
+    /// The configuration files (removed when the rig is dropped).
+    _directory: ScratchDir,
     config_path: PathBuf,
     joints_config: JointsConfig,
     initial: Vec<f64>,
@@ -75,9 +77,8 @@ struct Rig {
 
 impl Rig {
     fn new(name: &str) -> Self {
-        let id = std::process::id();
-        let bus = format!("joints-{name}-{id}");
-        let directory = std::env::temp_dir().join(format!("vservo-joints-{name}-{id}"));
+        let bus = unique_name("joints", name);
+        let directory = ScratchDir::new("joints", name);
         let config_path = write_config(&directory, &bus);
         let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
         let initial: Vec<f64> = joints_config
@@ -94,9 +95,9 @@ impl Rig {
         )
         .unwrap();
         Self {
-            namespace: format!("vservo-test-joints-{name}-{id}"),
+            namespace: unique_name("joints", name),
             bus,
-            directory,
+            _directory: directory,
             config_path,
             joints_config,
             initial,
@@ -156,14 +157,12 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
         !bus_path(&rig.bus).exists(),
         "the last member removed the bus file"
     );
-    let _ = std::fs::remove_dir_all(&rig.directory);
 }
 
 /// A bad process file: one line naming the file and key on stderr, exit code 1.
 #[test]
 fn a_bad_config_is_one_line_and_exit_1() {
-    let directory = std::env::temp_dir().join(format!("vservo-joints-bad-{}", std::process::id()));
-    std::fs::create_dir_all(&directory).unwrap();
+    let directory = ScratchDir::new("joints", "bad-config");
     let path = directory.join("joints.toml");
     std::fs::write(
         &path,
@@ -182,7 +181,6 @@ fn a_bad_config_is_one_line_and_exit_1() {
         last.contains("joints.toml") && last.contains("realtime.priority"),
         "{stderr}"
     );
-    let _ = std::fs::remove_dir_all(&directory);
 }
 
 /// Set points at the camera's steady 100 Hz, as the controller publishes them: the process
@@ -195,7 +193,6 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     let rig = Rig::new("steady");
     let Rig {
         ref namespace,
-        ref directory,
         ref joints_config,
         ..
     } = rig;
@@ -257,7 +254,6 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     for amplifier in rig.drives.amplifiers {
         amplifier.shut_down().unwrap();
     }
-    let _ = std::fs::remove_dir_all(directory);
 }
 
 /// Restart safety (docs/cell-pc.md, "Faults and recovery"): a controller keeps streaming
@@ -370,5 +366,4 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     for amplifier in rig.drives.amplifiers {
         amplifier.shut_down().unwrap();
     }
-    let _ = std::fs::remove_dir_all(&rig.directory);
 }

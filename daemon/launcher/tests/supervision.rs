@@ -496,7 +496,7 @@ fn bare_binary_names_are_found_in_the_bin_dir_then_on_path() {
     assert_eq!(plan.processes[0].executable, standin);
 
     let elsewhere = UpOptions {
-        bin_dir: Some(bench.dir.clone()),
+        bin_dir: Some(bench.dir.to_path_buf()),
         ..UpOptions::default()
     };
     let error = Plan::new(&config, &elsewhere).expect_err("not in the bench folder nor on PATH");

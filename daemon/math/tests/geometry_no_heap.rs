@@ -7,10 +7,9 @@ use vservo_math::homography::{
     select_by_normal,
 };
 use vservo_math::pnp::{PnpOptions, pose_from_points, pose_from_points_with_guess};
-use vservo_test_support::{CountingAllocator, counting};
+use vservo_test_support::counting;
 
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
+vservo_test_support::count_allocations!();
 
 fn project(pose: &Isometry3<f64>, model: &[Point3<f64>]) -> [Point2<f64>; 5] {
     let mut out = [Point2::origin(); 5];
@@ -19,13 +18,6 @@ fn project(pose: &Isometry3<f64>, model: &[Point3<f64>]) -> [Point2<f64>; 5] {
         *o = Point2::new(c.x / c.z, c.y / c.z);
     }
     out
-}
-
-#[test]
-fn the_counter_sees_allocations() {
-    let (v, count) = counting(|| vec![1u8; 64]);
-    assert_eq!(v.len(), 64);
-    assert!(count >= 1);
 }
 
 #[test]

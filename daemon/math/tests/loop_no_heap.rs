@@ -7,10 +7,9 @@ use vservo_math::features::ImagePoints;
 use vservo_math::hvs::{HvsConfig, HvsSource};
 use vservo_math::pose::{exp_twist, isometry_from_pose_vector};
 use vservo_math::servo::{Estimate, Goal, LawKind, LawSettings, ServoTask};
-use vservo_test_support::{CountingAllocator, counting};
+use vservo_test_support::counting;
 
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
+vservo_test_support::count_allocations!();
 
 const F: f64 = 1.723 / 0.006;
 
@@ -22,13 +21,6 @@ fn model() -> [Point3<f64>; 5] {
         Point3::new(-5.0, -5.0, 0.0),
         Point3::new(0.0, 0.0, 3.0),
     ]
-}
-
-#[test]
-fn the_counter_sees_allocations() {
-    let (v, count) = counting(|| vec![1u8; 64]);
-    assert_eq!(v.len(), 64);
-    assert!(count >= 1);
 }
 
 #[test]

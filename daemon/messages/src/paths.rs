@@ -187,12 +187,11 @@ pub fn ipc_config() -> Result<&'static Config, &'static IpcConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vservo_test_support::ScratchDir;
 
     #[test]
     fn the_environment_wins_then_the_file_then_iceoryx2() {
-        let directory =
-            std::env::temp_dir().join(format!("vservo-ipc-settings-{}", std::process::id()));
-        std::fs::create_dir_all(&directory).unwrap();
+        let directory = ScratchDir::new("messages", "ipc-settings");
         let file = directory.join("ipc.toml");
         std::fs::write(
             &file,
@@ -223,7 +222,6 @@ mod tests {
                 .unwrap()
                 .is_none()
         );
-        let _ = std::fs::remove_dir_all(&directory);
     }
 
     #[test]

@@ -8,10 +8,7 @@ use std::time::Duration;
 use vservo_messages::{
     MessageError, Services, Text, TrackerCommand, TrackerRequest, TrackerResponse, open_node,
 };
-
-fn namespace(test: &str) -> String {
-    format!("vservo-messages-test-{}-{test}", std::process::id())
-}
+use vservo_test_support::unique_name;
 
 fn teach() -> TrackerRequest {
     TrackerRequest {
@@ -22,7 +19,7 @@ fn teach() -> TrackerRequest {
 
 #[test]
 fn a_client_gets_the_answer_to_its_own_request() {
-    let namespace = namespace("answer");
+    let namespace = unique_name("messages", "answer");
     let ready = Arc::new(AtomicBool::new(false));
     let done = Arc::new(AtomicBool::new(false));
     let server_thread = {
@@ -65,7 +62,7 @@ fn a_client_gets_the_answer_to_its_own_request() {
 
 #[test]
 fn no_server_is_an_error_at_once_and_a_silent_server_a_time_out() {
-    let namespace = namespace("absent");
+    let namespace = unique_name("messages", "absent");
     let (node, _) = open_node("commands-test-absent").unwrap();
     let services = Services::new(&node, &namespace);
     let service = services.tracker_commands().unwrap();

@@ -4,11 +4,12 @@
 use std::time::{Duration, Instant};
 
 use vservo_messages::{Services, Shutdown, Wake, open_node, wait, waitset};
+use vservo_test_support::unique_name;
 
 #[test]
 fn sigterm_wakes_a_sleeping_consumer_at_once() {
     let (node, _) = open_node("messages-test-shutdown").unwrap();
-    let namespace = format!("vservo-messages-test-{}-shutdown", std::process::id());
+    let namespace = unique_name("messages", "shutdown");
     let services = Services::new(&node, &namespace);
     let stream = services.joint_states().unwrap();
     let inlet = stream.inlet().unwrap();

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use vservo_messages::{
     Activity, PoseEstimate, Services, Shutdown, Sleeper, Stamp, Wake, open_node, wait, waitset,
 };
-use vservo_test_support::{CountingAllocator, counting_bytes};
+use vservo_test_support::{CountingAllocator, counting_bytes, unique_name};
 
 #[global_allocator]
 static GLOBAL: CountingAllocator = CountingAllocator;
@@ -27,7 +27,7 @@ fn pose(sequence: u64) -> PoseEstimate {
 #[test]
 fn the_sleeper_wakes_on_data_deadline_and_signal_without_allocating() {
     let (node, _) = open_node("messages-test-sleeper").unwrap();
-    let namespace = format!("vservo-messages-test-{}-sleeper", std::process::id());
+    let namespace = unique_name("messages", "sleeper");
     let services = Services::new(&node, &namespace);
     let stream = services.pose().unwrap();
     let outlet = stream.outlet().unwrap();

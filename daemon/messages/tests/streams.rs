@@ -7,10 +7,7 @@ use std::time::{Duration, Instant};
 use vservo_messages::{
     Activity, PoseEstimate, STATE_QOS, Services, Shutdown, Stamp, Wake, open_node, wait, waitset,
 };
-
-fn namespace(test: &str) -> String {
-    format!("vservo-messages-test-{}-{test}", std::process::id())
-}
+use vservo_test_support::unique_name;
 
 fn pose(sequence: u64) -> PoseEstimate {
     PoseEstimate {
@@ -25,7 +22,7 @@ fn pose(sequence: u64) -> PoseEstimate {
 #[test]
 fn a_consumer_wakes_on_data_and_on_its_deadline() {
     let (node, _) = open_node("messages-test-wake").unwrap();
-    let services = Services::new(&node, &namespace("wake"));
+    let services = Services::new(&node, &unique_name("messages", "wake"));
     let stream = services.pose().unwrap();
     assert_eq!(stream.qos(), STATE_QOS);
     let outlet = stream.outlet().unwrap();
@@ -84,7 +81,7 @@ fn a_consumer_wakes_on_data_and_on_its_deadline() {
 #[test]
 fn a_full_queue_drops_the_oldest_and_never_blocks_the_publisher() {
     let (node, _) = open_node("messages-test-overflow").unwrap();
-    let services = Services::new(&node, &namespace("overflow"));
+    let services = Services::new(&node, &unique_name("messages", "overflow"));
     let stream = services.features().unwrap();
     let outlet = stream.outlet().unwrap();
     let inlet = stream.inlet().unwrap();
@@ -105,7 +102,7 @@ fn a_full_queue_drops_the_oldest_and_never_blocks_the_publisher() {
 
 #[test]
 fn every_service_opens_with_one_set_of_settings_from_two_nodes() {
-    let namespace = namespace("services");
+    let namespace = unique_name("messages", "services");
     let (first, _) = open_node("messages-test-a").unwrap();
     let (second, _) = open_node("messages-test-b").unwrap();
     for node in [&first, &second] {

@@ -850,6 +850,7 @@ fn tick_label(value: f64, span: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vservo_test_support::ScratchDir;
 
     const FEATURES: usize = 5;
 
@@ -978,13 +979,9 @@ mod tests {
             .count()
     }
 
-    fn temp_dir(name: &str) -> PathBuf {
-        std::env::temp_dir().join(format!("vservo-plots-{name}-{}", std::process::id()))
-    }
-
     #[test]
     fn writes_five_nonblank_pngs_with_text_and_series_colours() {
-        let dir = temp_dir("synthetic");
+        let dir = ScratchDir::new("sim-plots", "synthetic");
         let written = write_plots(&dir, &synthetic_trace(), &meta()).unwrap();
         let names: Vec<_> = written
             .iter()
@@ -1035,9 +1032,7 @@ mod tests {
             assert!(has_colour(&pose, colour), "axis colour {colour:?} missing");
         }
         if std::env::var_os("VSERVO_KEEP_TEST_PLOTS").is_some() {
-            eprintln!("plots kept in {}", dir.display());
-        } else {
-            std::fs::remove_dir_all(&dir).unwrap();
+            eprintln!("plots kept in {}", dir.keep().display());
         }
     }
 
@@ -1063,7 +1058,7 @@ mod tests {
 
     #[test]
     fn image_plane_has_equal_axes_u_right_and_v_down() {
-        let dir = temp_dir("border");
+        let dir = ScratchDir::new("sim-plots", "border");
         let written = write_plots(&dir, &synthetic_trace(), &meta()).unwrap();
         let image = decode_png(&written[2]);
         // The border is the only long pure-black line (axes are grey; text and crosses are
@@ -1112,7 +1107,6 @@ mod tests {
                 < 12.0,
             "feature 1's path does not start near u = 30 px"
         );
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -1122,7 +1116,7 @@ mod tests {
         row.features = [[f64::NAN; 2]; MAX_FEATURES];
         row.pixel_rms = f64::NAN;
         row.screw = [f64::NAN; 6];
-        let dir = temp_dir("degenerate");
+        let dir = ScratchDir::new("sim-plots", "degenerate");
         let written = write_plots(&dir, &[row.clone()], &meta()).unwrap();
         assert_eq!(written.len(), 5);
         let still: Vec<TraceRow> = (0..50)
@@ -1134,14 +1128,14 @@ mod tests {
         for path in write_plots(&dir, &still, &meta()).unwrap() {
             decode_png(&path);
         }
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn too_many_features_is_an_error() {
         let mut rows = synthetic_trace();
         rows[7].feature_count = MAX_FEATURES + 1;
-        let err = write_plots(&temp_dir("too-many"), &rows, &meta()).unwrap_err();
+        let err =
+            write_plots(&ScratchDir::new("sim-plots", "too-many"), &rows, &meta()).unwrap_err();
         assert!(
             matches!(err, PlotError::TooManyFeatures { row: 7, .. }),
             "{err}"
@@ -1150,26 +1144,24 @@ mod tests {
 
     #[test]
     fn empty_trace_is_an_error() {
-        let err = write_plots(&temp_dir("empty"), &[], &meta()).unwrap_err();
+        let err = write_plots(&ScratchDir::new("sim-plots", "empty"), &[], &meta()).unwrap_err();
         assert!(matches!(err, PlotError::EmptyTrace));
     }
 
     #[test]
     fn unwritable_directory_names_the_path() {
-        let dir = temp_dir("unwritable");
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = ScratchDir::new("sim-plots", "unwritable");
         let blocker = dir.join("a-file");
         std::fs::write(&blocker, b"x").unwrap();
         let target = blocker.join("plots");
         let err = write_plots(&target, &synthetic_trace(), &meta()).unwrap_err();
         assert!(matches!(err, PlotError::CreateDir { .. }), "{err}");
         assert!(err.to_string().contains(&*target.to_string_lossy()));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn comparison_figures_draw_one_colour_per_series() {
-        let dir = temp_dir("comparison");
+        let dir = ScratchDir::new("sim-plots", "comparison");
         let decay = |rate: f64| Series {
             label: format!("rate {rate}"),
             points: (0..200)
@@ -1212,7 +1204,6 @@ mod tests {
             write_time_series(&dir.join("none.png"), "empty", &[]),
             Err(PlotError::EmptyTrace)
         ));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -273,6 +273,7 @@ pub fn read_truth(directory: &Path) -> Result<Vec<TruthRow>, RecordError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vservo_test_support::ScratchDir;
 
     #[test]
     fn a_straight_trajectory_includes_both_ends() {
@@ -300,9 +301,7 @@ mod tests {
 
     #[test]
     fn trajectory_files_are_checked_line_by_line() {
-        let directory =
-            std::env::temp_dir().join(format!("vservo-trajectory-{}", std::process::id()));
-        std::fs::create_dir_all(&directory).unwrap();
+        let directory = ScratchDir::new("sim-recording", "trajectory");
         let path = directory.join("poses.csv");
         std::fs::write(
             &path,
@@ -324,6 +323,5 @@ mod tests {
             error.contains("line 2") && error.contains("in front"),
             "{error}"
         );
-        std::fs::remove_dir_all(&directory).unwrap();
     }
 }

@@ -294,12 +294,7 @@ fn row_from_values(values: &[f64], feature_count: usize, joint_count: usize) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn temp_dir(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("vservo-trace-{name}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        dir
-    }
+    use vservo_test_support::ScratchDir;
 
     fn sample_row(k: usize) -> TraceRow {
         let t = k as f64 * 0.01;
@@ -354,7 +349,7 @@ mod tests {
 
     #[test]
     fn write_then_read_round_trips_every_bit() {
-        let dir = temp_dir("roundtrip");
+        let dir = ScratchDir::new("sim-trace", "roundtrip");
         let path = dir.join("trace.csv");
         let rows: Vec<TraceRow> = (0..10).map(sample_row).collect();
         write_trace_csv(&path, &rows).unwrap();
@@ -387,12 +382,11 @@ mod tests {
                 assert!(same(*x, *y), "{x:e} came back as {y:e}");
             }
         }
-        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]
     fn empty_trace_writes_header_only() {
-        let dir = temp_dir("empty");
+        let dir = ScratchDir::new("sim-trace", "empty");
         let path = dir.join("trace.csv");
         write_trace_csv(&path, &[]).unwrap();
         assert_eq!(
@@ -400,12 +394,11 @@ mod tests {
             format!("{}\n", trace_csv_header(0, 0))
         );
         assert!(read_trace_csv(&path).unwrap().is_empty());
-        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]
     fn rows_must_match_the_first_rows_counts() {
-        let dir = temp_dir("mismatch");
+        let dir = ScratchDir::new("sim-trace", "mismatch");
         let path = dir.join("trace.csv");
         let mut rows: Vec<TraceRow> = (0..3).map(sample_row).collect();
         rows[2].joint_count = 4;
@@ -423,7 +416,6 @@ mod tests {
         rows[0].feature_count = MAX_FEATURES + 1;
         let err = write_trace_csv(&path, &rows).unwrap_err();
         assert!(matches!(err, TraceError::CountTooLarge { row: 0, .. }));
-        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]
@@ -439,7 +431,7 @@ mod tests {
 
     #[test]
     fn malformed_lines_are_reported_with_their_number() {
-        let dir = temp_dir("malformed");
+        let dir = ScratchDir::new("sim-trace", "malformed");
         let path = dir.join("trace.csv");
         let header = trace_csv_header(0, 0);
         let good = "0,1,2,3,4,5,6,7,8,9,10,11,12,13,14,15,16";
@@ -452,6 +444,5 @@ mod tests {
         std::fs::write(&path, "t,x\n").unwrap();
         let err = read_trace_csv(&path).unwrap_err();
         assert!(matches!(err, TraceError::BadHeader { .. }), "{err}");
-        std::fs::remove_dir_all(dir).unwrap();
     }
 }

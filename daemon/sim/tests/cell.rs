@@ -17,15 +17,12 @@ use vservo_joints::driver::{JointDriver, JointStates, SetPoint};
 use vservo_joints::master::{Master, MasterMode};
 use vservo_messages::{Inlet, Services, SimTruth, open_node};
 use vservo_sim::cell::{CellConfig, CellError, CellStats, pose_from_array, run_on};
+use vservo_test_support::unique_name;
 
 const PATIENCE: Duration = Duration::from_secs(20);
 
 fn config_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cell")
-}
-
-fn namespace(test: &str) -> String {
-    format!("vservo-sim-cell-test-{}-{test}", std::process::id())
 }
 
 /// The shipped configuration with `edit` applied, read as if it were the shipped file.
@@ -123,7 +120,7 @@ fn track(driver: &mut JointDriver<UserBusMember>, goal: &[f64]) -> JointStates {
 
 #[test]
 fn the_truth_follows_the_drives_moved_by_the_joint_master() {
-    let namespace = namespace("follows");
+    let namespace = unique_name("sim-cell", "follows");
     let config = config(in_namespace(&namespace)).unwrap();
     let (node, _) = open_node("sim-cell-test-follows").unwrap();
     let services = Services::new(&node, &namespace);
@@ -230,7 +227,7 @@ fn the_truth_follows_the_drives_moved_by_the_joint_master() {
 
 #[test]
 fn a_moving_target_moves_at_the_configured_velocity() {
-    let namespace = namespace("moving");
+    let namespace = unique_name("sim-cell", "moving");
     let velocity = Vector3::new(2.0, -1.0, 0.5);
     let config = config(|text| {
         in_namespace(&namespace)(text).replace(

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use vservo_can::{CanError, UserBus};
 use vservo_messages::{Services, Shutdown, open_node};
 use vservo_sim::cell::{CellConfig, run_on};
+use vservo_test_support::unique_name;
 
 fn shipped() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cell/sim-a465.toml")
@@ -15,7 +16,7 @@ fn shipped() -> std::path::PathBuf {
 
 #[test]
 fn sigterm_ends_the_cell_cleanly() {
-    let namespace = format!("vservo-sim-cell-test-{}-sigterm", std::process::id());
+    let namespace = unique_name("sim-cell", "sigterm");
     let mut config = CellConfig::load(shipped()).unwrap();
     config.namespace = namespace.clone();
     let shutdown = Shutdown::install().unwrap();
@@ -71,7 +72,7 @@ fn a_start_up_failure_is_one_line_and_exit_code_1() {
         .arg("--config")
         .arg(shipped())
         .args(["--interface", "vservo-no-such-can", "--namespace"])
-        .arg(format!("vservo-sim-cell-test-{}-nobus", std::process::id()))
+        .arg(unique_name("sim-cell", "nobus"))
         .env("RUST_LOG", "off")
         .output()
         .unwrap();

@@ -6,6 +6,7 @@ use std::process::Command;
 
 use vservo_camera::INDEX_FILE;
 use vservo_sim::recording::{TRUTH_FILE, read_truth};
+use vservo_test_support::ScratchDir;
 
 fn scene() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim-scene.toml")
@@ -13,8 +14,8 @@ fn scene() -> PathBuf {
 
 #[test]
 fn the_tool_writes_frames_index_and_truth() {
-    let out = std::env::temp_dir().join(format!("vservo-render-tool-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let scratch = ScratchDir::new("sim-render", "tool");
+    let out = scratch.join("out");
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-render"))
         .arg("--scene")
         .arg(scene())
@@ -63,7 +64,6 @@ fn the_tool_writes_frames_index_and_truth() {
             .all(|row| row.holes.len() == 5 && row.holes.iter().all(|h| h.visible))
     );
     assert!(out.join(TRUTH_FILE).exists());
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -95,8 +95,8 @@ fn bad_input_is_one_line_and_exit_code_1() {
 
 #[test]
 fn a_scenario_renders_its_start_to_goal_path_at_its_rate() {
-    let out = std::env::temp_dir().join(format!("vservo-render-scenario-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let scratch = ScratchDir::new("sim-render", "scenario");
+    let out = scratch.join("out");
     let scenario =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios/seed-general.toml");
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-render"))
@@ -119,5 +119,4 @@ fn a_scenario_renders_its_start_to_goal_path_at_its_rate() {
     assert_eq!(truth[1].capture_time_ns, 10_000_000);
     assert_eq!(truth[0].pose[2], 30.0);
     assert!((truth[200].pose[2] - 35.0).abs() < 1e-9);
-    std::fs::remove_dir_all(&out).unwrap();
 }

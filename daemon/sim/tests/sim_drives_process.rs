@@ -7,6 +7,7 @@
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use vservo_can::{ShmBusMember, bus_path};
 use vservo_joints::MAX_JOINTS;
@@ -14,22 +15,14 @@ use vservo_joints::clock::MonotonicClock;
 use vservo_joints::config::JointsConfig;
 use vservo_joints::driver::{JointDriver, SetPoint, StreamState};
 use vservo_joints::master::Master;
-
-/// Kills the drives if the test fails half-way, so no orphan keeps the bus file.
-struct KillOnDrop(std::process::Child);
-
-impl Drop for KillOnDrop {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+use vservo_test_support::{KillOnDrop, unique_name};
 
 #[test]
 fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
-    let bus = format!("sim-drives-{}", std::process::id());
+    let bus = unique_name("sim", "drives");
     let joints = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/joints/crs-a255.toml");
     let config = JointsConfig::load(&joints).unwrap();
+    // Killed if the test fails half-way, so no orphan keeps the bus file.
     let mut drives = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_vservo-sim-drives"))
             .arg("--joints")
@@ -86,9 +79,7 @@ fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
     }
     drop(driver);
 
-    // SAFETY: kill(2) on the child this test started.
-    unsafe { libc::kill(drives.0.id() as i32, libc::SIGTERM) };
-    let status = drives.0.wait().unwrap();
+    let status = drives.terminate(Duration::from_secs(60)).status;
     let mut report = String::new();
     std::io::Read::read_to_string(&mut stdout, &mut report).unwrap();
     assert!(status.success(), "{status:?} {report}");

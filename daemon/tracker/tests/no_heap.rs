@@ -5,18 +5,10 @@ mod common;
 
 use common::{Scene, camera, holes, pose};
 use vservo_math::ibvs::Screw;
-use vservo_test_support::{CountingAllocator, counting};
+use vservo_test_support::counting;
 use vservo_tracker::{TrackStatus, Tracker, TrackerConfig};
 
-#[global_allocator]
-static GLOBAL: CountingAllocator = CountingAllocator;
-
-#[test]
-fn the_counter_sees_allocations() {
-    let (v, count) = counting(|| vec![1u8; 64]);
-    assert_eq!(v.len(), 64);
-    assert!(count >= 1);
-}
+vservo_test_support::count_allocations!();
 
 #[test]
 fn no_frame_allocates() {

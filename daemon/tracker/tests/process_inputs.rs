@@ -17,7 +17,7 @@ use vservo_messages::{
     Stamp, TrackedFeatures, TrackerCommand, TrackerRequest, TrackerResponse, TrackingState,
     open_node,
 };
-use vservo_test_support::{CountingAllocator, counting_bytes};
+use vservo_test_support::{CountingAllocator, counting_bytes, unique_name};
 use vservo_tracker::process::{ProcessConfig, Step, TrackerProcess};
 
 #[global_allocator]
@@ -32,10 +32,6 @@ fn config(namespace: &str) -> ProcessConfig {
         &format!("namespace = \"{namespace}\""),
     );
     ProcessConfig::parse(&text, &path).unwrap()
-}
-
-fn namespace(test: &str) -> String {
-    format!("vservo-tracker-test-{}-{test}", std::process::id())
 }
 
 /// The tracker process with a camera, a controller and a consumer around it.
@@ -147,7 +143,7 @@ fn run_camera_motion(
     frames: usize,
     skip_every: Option<usize>,
 ) -> (f64, f64) {
-    let mut bench = Bench::new(&namespace(test));
+    let mut bench = Bench::new(&unique_name("tracker", test));
     let mut pose = start_pose();
     // Lock on while still.
     for _ in 0..5 {
@@ -248,7 +244,7 @@ fn call(bench: &mut Bench, namespace: &str, command: TrackerCommand) -> TrackerR
 
 #[test]
 fn teach_and_reacquire_are_answered() {
-    let namespace = namespace("commands");
+    let namespace = unique_name("tracker", "commands");
     let mut bench = Bench::new(&namespace);
 
     // Nothing seen yet: refused, with the reason.
@@ -314,7 +310,7 @@ fn teach_and_reacquire_are_answered() {
 
 #[test]
 fn a_tracked_frame_costs_only_the_loans_of_its_two_messages() {
-    let mut bench = Bench::new(&namespace("no-heap"));
+    let mut bench = Bench::new(&unique_name("tracker", "no-heap"));
     let screw = Vector6::new(5.0, -3.0, 2.0, 0.02, -0.01, 0.05);
     let mut pose = start_pose();
     // Start-up: the first sends connect the ports; the first frame acquires.
@@ -349,7 +345,7 @@ fn a_wake_up_that_drains_queued_frames_beats_once_per_frame() {
     // Three frames queued before the tracker wakes (it was busy): the wake-up drains them, and
     // the loop's heartbeat advances with each frame, so that a long drain (a tracker slower
     // than its camera) is not taken for a stalled loop by the watchdog.
-    let mut bench = Bench::new(&namespace("drain-beats"));
+    let mut bench = Bench::new(&unique_name("tracker", "drain-beats"));
     let pose = start_pose();
     for _ in 0..3 {
         bench.publish_frame(&pose);

@@ -10,6 +10,7 @@ use vservo_camera::{AtEnd, CameraError, FileSource, FileSourceConfig, FrameSourc
 use vservo_math::ibvs::Screw;
 use vservo_sim::recording::{RecordSettings, read_truth, record_sequence, straight_trajectory};
 use vservo_sim::scene::Scene;
+use vservo_test_support::ScratchDir;
 use vservo_tracker::process::ProcessConfig;
 use vservo_tracker::{FrameRef, TrackStatus, Tracker};
 
@@ -21,9 +22,8 @@ fn a_rendered_sequence_replays_through_the_file_source_and_tracks_to_its_truth()
     let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
     let scene = Scene::load(&config_dir.join("sim-scene.toml")).unwrap();
     let tracker_config = ProcessConfig::load(config_dir.join("tracker.toml")).unwrap();
-    let directory =
-        std::env::temp_dir().join(format!("vservo-rendered-sequence-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&directory);
+    let scratch = ScratchDir::new("tracker", "rendered-sequence");
+    let directory = scratch.join("frames");
     // About 3 px of image motion per frame with some rotation.
     let trajectory = straight_trajectory(
         [-2.0, 1.0, 31.0, -0.1, 0.05, 0.0],
@@ -110,5 +110,4 @@ fn a_rendered_sequence_replays_through_the_file_source_and_tracks_to_its_truth()
     println!("centroid error against truth.csv: RMS {rms:.4} px over {count} features");
     // The accuracy bound for σ = 2 grey levels of sensor noise.
     assert!(rms <= 0.1, "{rms}");
-    std::fs::remove_dir_all(&directory).unwrap();
 }

@@ -7,9 +7,8 @@
 //! The camera binary is the one `cargo test` builds for vservo-camera-driver's own tests
 //! (target/<profile>/vservo-camera): run with `--workspace` or `-p vservo-camera-driver`.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Vector6};
@@ -21,6 +20,7 @@ use vservo_messages::{
     waitset,
 };
 use vservo_sim::render::{RenderConfig, Renderer};
+use vservo_test_support::{KillOnDrop, ScratchDir, unique_name, wait_for_exit};
 use vservo_tracker::process::ProcessConfig;
 
 const FRAMES: u64 = 40;
@@ -31,26 +31,6 @@ const PATIENCE: Duration = Duration::from_secs(60);
 /// Pose tolerance after settling, as in the tracker's accuracy tests: what the laws need.
 const MAX_TRANSLATION_ERROR_CM: f64 = 0.3;
 const MAX_ROTATION_ERROR_RAD: f64 = 0.01;
-
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(name: &str) -> Self {
-        let path = std::env::temp_dir().join(format!(
-            "vservo-tracker-process-{}-{name}",
-            std::process::id()
-        ));
-        let _ = std::fs::remove_dir_all(&path);
-        std::fs::create_dir_all(&path).unwrap();
-        Self(path)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn shipped_config_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/tracker.toml")
@@ -106,34 +86,6 @@ fn record(directory: &Path, config: &ProcessConfig) -> Vec<Isometry3<f64>> {
     truths
 }
 
-fn finish(mut child: Child, patience: Duration) -> (ExitStatus, String, String) {
-    let start = Instant::now();
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if start.elapsed() > patience {
-            let _ = child.kill();
-            panic!("process {} did not exit within {patience:?}", child.id());
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let (mut out, mut err) = (String::new(), String::new());
-    child
-        .stdout
-        .take()
-        .unwrap()
-        .read_to_string(&mut out)
-        .unwrap();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
-    (status, out, err)
-}
-
 #[test]
 fn camera_to_tracker_to_subscriber_tracks_every_frame_once() {
     let camera_exe = camera_binary();
@@ -141,10 +93,10 @@ fn camera_to_tracker_to_subscriber_tracks_every_frame_once() {
         camera_exe.exists(),
         "{camera_exe:?} is missing: run with `cargo test -p vservo-camera-driver -p vservo-tracker` or `--workspace`"
     );
-    let scratch = Scratch::new("pipeline");
-    let namespace = format!("vservo-test-{}-tracker", std::process::id());
+    let scratch = ScratchDir::new("tracker-process", "pipeline");
+    let namespace = unique_name("tracker-process", "pipeline");
     let shipped = std::fs::read_to_string(shipped_config_path()).unwrap();
-    let tracker_config_path = scratch.0.join("tracker.toml");
+    let tracker_config_path = scratch.join("tracker.toml");
     std::fs::write(
         &tracker_config_path,
         shipped.replace(
@@ -154,8 +106,8 @@ fn camera_to_tracker_to_subscriber_tracks_every_frame_once() {
     )
     .unwrap();
     let tracker_config = ProcessConfig::load(&tracker_config_path).unwrap();
-    let truths = record(&scratch.0.join("frames"), &tracker_config);
-    let camera_config_path = scratch.0.join("camera.toml");
+    let truths = record(&scratch.join("frames"), &tracker_config);
+    let camera_config_path = scratch.join("camera.toml");
     std::fs::write(
         &camera_config_path,
         format!(
@@ -188,21 +140,25 @@ directory = "frames"
     let _pose_guard = waitset.attach_notification(&pose_inlet.listener).unwrap();
     let _signal_guard = waitset.attach_notification(&shutdown).unwrap();
 
-    let tracker = Command::new(env!("CARGO_BIN_EXE_vservo-tracker"))
-        .arg("--config")
-        .arg(&tracker_config_path)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut tracker = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_vservo-tracker"))
+            .arg("--config")
+            .arg(&tracker_config_path)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     // The camera starts once the tracker has subscribed to its frames.
-    let mut camera = Command::new(&camera_exe)
-        .arg("--config")
-        .arg(&camera_config_path)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut camera = KillOnDrop(
+        Command::new(&camera_exe)
+            .arg("--config")
+            .arg(&camera_config_path)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
 
     let mut features: Vec<TrackedFeatures> = Vec::new();
     let mut poses: Vec<PoseEstimate> = Vec::new();
@@ -236,12 +192,11 @@ directory = "frames"
         }
         camera_done = camera_done || camera.try_wait().unwrap().is_some();
     }
-    // SAFETY: kill(2) on the child we started.
-    unsafe { libc::kill(tracker.id() as i32, libc::SIGTERM) };
-    let (tracker_status, tracker_out, tracker_err) = finish(tracker, Duration::from_secs(10));
-    let (camera_status, camera_out, camera_err) = finish(camera, Duration::from_secs(10));
-    assert!(camera_status.success(), "camera: {camera_err}");
-    assert!(tracker_status.success(), "tracker: {tracker_err}");
+    let tracker = tracker.terminate(Duration::from_secs(10));
+    let camera = wait_for_exit(&mut camera, Duration::from_secs(10));
+    let (camera_out, tracker_out) = (camera.stdout, tracker.stdout);
+    assert!(camera.status.success(), "camera: {}", camera.stderr);
+    assert!(tracker.status.success(), "tracker: {}", tracker.stderr);
     assert_eq!(
         camera_counters(&camera_out),
         Some((FRAMES, 0, 0)),
@@ -307,9 +262,9 @@ directory = "frames"
 
 #[test]
 fn a_bad_config_names_the_file_and_key() {
-    let scratch = Scratch::new("bad-config");
+    let scratch = ScratchDir::new("tracker-process", "bad-config");
     let shipped = std::fs::read_to_string(shipped_config_path()).unwrap();
-    let path = scratch.0.join("tracker.toml");
+    let path = scratch.join("tracker.toml");
     std::fs::write(
         &path,
         shipped.replace("stall_timeout_ms = 200", "stall_timeout_ms = 0"),

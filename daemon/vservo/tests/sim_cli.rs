@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use vservo_test_support::ScratchDir;
 
 fn vservo() -> Command {
     Command::new(env!("CARGO_BIN_EXE_vservo"))
@@ -13,15 +14,10 @@ fn scenario(name: &str) -> PathBuf {
         .join(name)
 }
 
-fn temp_dir(tag: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("vservo-cli-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
-
 #[test]
 fn sim_writes_summary_trace_and_plots() {
-    let out = temp_dir("ok");
+    let scratch = ScratchDir::new("cli", "ok");
+    let out = scratch.join("out");
     let status = vservo()
         .args(["sim", "--law", "ibvs", "--scenario"])
         .arg(scenario("seed-general.toml"))
@@ -68,12 +64,12 @@ fn sim_writes_summary_trace_and_plots() {
         let bytes = std::fs::read(out.join(png)).unwrap();
         assert!(bytes.starts_with(b"\x89PNG"), "{png}");
     }
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
 fn bad_input_fails_with_one_clear_line_and_writes_nothing() {
-    let out = temp_dir("bad");
+    let scratch = ScratchDir::new("cli", "bad");
+    let out = scratch.join("out");
     let missing = vservo()
         .args(["sim", "--scenario", "no/such/file.toml", "--out"])
         .arg(&out)

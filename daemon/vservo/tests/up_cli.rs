@@ -2,11 +2,11 @@
 //! codes, the `[name]` prefix, stop order on SIGTERM, no child left after SIGKILL of the
 //! launcher, a `never` process's death, a missing binary.
 
-use std::io::Read;
 use std::os::unix::fs::PermissionsExt;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+
+use vservo_test_support::{KillOnDrop, ScratchDir, signal, unique_name, wait_for_exit};
 
 /// Records start and stop in events.log next to its `--config` file (named `<name>.conf`);
 /// `crash` in that file: exit 7 after 0.3 s; `slow-stop`: takes 1 s to stop.
@@ -25,18 +25,19 @@ if grep -q crash "$2"; then sleep 0.3; exit 7; fi
 while :; do sleep 0.05; done
 "#;
 
+/// Only reached when the launcher does not exit; never an assertion on timing.
+const PATIENCE: Duration = Duration::from_secs(60);
+
 struct Bench {
-    dir: PathBuf,
+    dir: ScratchDir,
     namespace: String,
 }
 
 impl Bench {
     /// A folder with the stand-in script, one `.conf` per process and vservo.toml.
     fn new(tag: &str, processes: &[(&str, &str, &str)]) -> Self {
-        let namespace = format!("vservo-up-{tag}-{}", std::process::id());
-        let dir = std::env::temp_dir().join(&namespace);
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("bench folder");
+        let namespace = unique_name("up", tag);
+        let dir = ScratchDir::new("up", tag);
         let script = dir.join("standin.sh");
         std::fs::write(&script, STANDIN).expect("script");
         std::fs::set_permissions(&script, std::fs::Permissions::from_mode(0o755)).expect("chmod");
@@ -52,17 +53,20 @@ impl Bench {
         Self { dir, namespace }
     }
 
-    fn up(&self) -> Child {
-        Command::new(env!("CARGO_BIN_EXE_vservo"))
-            .arg("up")
-            .arg("--config")
-            .arg(self.dir.join("vservo.toml"))
-            .arg("--namespace")
-            .arg(&self.namespace)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("vservo up starts")
+    /// `vservo up` on the bench (killed if the test ends before it does).
+    fn up(&self) -> KillOnDrop {
+        KillOnDrop(
+            Command::new(env!("CARGO_BIN_EXE_vservo"))
+                .arg("up")
+                .arg("--config")
+                .arg(self.dir.join("vservo.toml"))
+                .arg("--namespace")
+                .arg(&self.namespace)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .expect("vservo up starts"),
+        )
     }
 
     fn events(&self) -> Vec<String> {
@@ -90,12 +94,6 @@ impl Bench {
     }
 }
 
-impl Drop for Bench {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
-
 fn eventually(timeout: Duration, mut condition: impl FnMut() -> bool) -> bool {
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
@@ -116,25 +114,10 @@ fn alive(pid: u32) -> bool {
     })
 }
 
-fn signal(child: &Child, signal: i32) {
-    // SAFETY: kill has no memory-safety preconditions.
-    unsafe {
-        libc::kill(i32::try_from(child.id()).expect("pid"), signal);
-    }
-}
-
 /// Waits for `child` and returns (exit code, stdout, stderr).
-fn finish(mut child: Child) -> (Option<i32>, String, String) {
-    let mut stdout = String::new();
-    let mut stderr = String::new();
-    let status = child.wait().expect("wait");
-    if let Some(mut out) = child.stdout.take() {
-        out.read_to_string(&mut stdout).expect("stdout");
-    }
-    if let Some(mut err) = child.stderr.take() {
-        err.read_to_string(&mut stderr).expect("stderr");
-    }
-    (status.code(), stdout, stderr)
+fn finish(mut child: KillOnDrop) -> (Option<i32>, String, String) {
+    let exited = wait_for_exit(&mut child, PATIENCE);
+    (exited.status.code(), exited.stdout, exited.stderr)
 }
 
 #[test]

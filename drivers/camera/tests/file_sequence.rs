@@ -8,29 +8,12 @@ use vservo_camera::{
     AtEnd, CameraError, FileSequenceError, FileSequenceWriter, FileSource, FileSourceConfig,
     FrameSource, INDEX_FILE, PixelFormat, ReplayRate,
 };
+use vservo_test_support::ScratchDir;
 
 const WIDTH: u32 = 64;
 const HEIGHT: u32 = 48;
 /// Source rows are padded, as a V4L2 buffer's may be; the files hold packed rows.
 const STRIDE: u32 = 70;
-
-/// A scratch directory removed when dropped.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(name: &str) -> Self {
-        let path =
-            std::env::temp_dir().join(format!("vservo-camera-test-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&path);
-        Self(path)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn pixel(sequence: u64, x: u32, y: u32) -> u8 {
     (u64::from(x) * 3 + u64::from(y) * 5 + sequence * 11) as u8
@@ -78,9 +61,9 @@ const PATIENCE: Duration = Duration::from_secs(10);
 
 #[test]
 fn round_trip_keeps_pixels_sequence_numbers_and_recorded_timing() {
-    let scratch = Scratch::new("round-trip");
-    write_sequence(&scratch.0);
-    let mut source = open(&scratch.0, ReplayRate::Recorded, AtEnd::Stop).unwrap();
+    let scratch = ScratchDir::new("camera", "round-trip");
+    write_sequence(scratch.path());
+    let mut source = open(scratch.path(), ReplayRate::Recorded, AtEnd::Stop).unwrap();
     let format = source.format();
     assert_eq!(
         (format.width, format.height, format.stride),
@@ -118,10 +101,15 @@ fn round_trip_keeps_pixels_sequence_numbers_and_recorded_timing() {
 
 #[test]
 fn replay_is_deterministic_and_a_given_rate_sets_the_timing() {
-    let scratch = Scratch::new("deterministic");
-    write_sequence(&scratch.0);
+    let scratch = ScratchDir::new("camera", "deterministic");
+    write_sequence(scratch.path());
     let replay = || {
-        let mut source = open(&scratch.0, ReplayRate::FramesPerSecond(500), AtEnd::Stop).unwrap();
+        let mut source = open(
+            scratch.path(),
+            ReplayRate::FramesPerSecond(500),
+            AtEnd::Stop,
+        )
+        .unwrap();
         assert_eq!(source.format().frame_interval, (1, 500));
         let mut frames = Vec::new();
         let mut first = None;
@@ -140,9 +128,14 @@ fn replay_is_deterministic_and_a_given_rate_sets_the_timing() {
 
 #[test]
 fn looping_continues_the_sequence_numbers() {
-    let scratch = Scratch::new("loop");
-    write_sequence(&scratch.0);
-    let mut source = open(&scratch.0, ReplayRate::FramesPerSecond(1000), AtEnd::Loop).unwrap();
+    let scratch = ScratchDir::new("camera", "loop");
+    write_sequence(scratch.path());
+    let mut source = open(
+        scratch.path(),
+        ReplayRate::FramesPerSecond(1000),
+        AtEnd::Loop,
+    )
+    .unwrap();
     let sequences: Vec<u32> = (0..7)
         .map(|_| source.next_frame(PATIENCE).unwrap().sequence)
         .collect();
@@ -151,9 +144,9 @@ fn looping_continues_the_sequence_numbers() {
 
 #[test]
 fn a_frame_not_due_within_the_timeout_is_a_timeout_and_comes_later() {
-    let scratch = Scratch::new("timeout");
-    write_sequence(&scratch.0);
-    let mut source = open(&scratch.0, ReplayRate::FramesPerSecond(4), AtEnd::Stop).unwrap();
+    let scratch = ScratchDir::new("camera", "timeout");
+    write_sequence(scratch.path());
+    let mut source = open(scratch.path(), ReplayRate::FramesPerSecond(4), AtEnd::Stop).unwrap();
     assert_eq!(source.next_frame(PATIENCE).unwrap().sequence, 0);
     let error = source.next_frame(Duration::from_millis(20)).unwrap_err();
     assert!(matches!(error, CameraError::Timeout(_)), "{error:?}");
@@ -179,12 +172,12 @@ fn first_error(directory: &Path) -> CameraError {
 
 #[test]
 fn a_truncated_frame_is_reported_with_its_file_and_frame() {
-    let scratch = Scratch::new("truncated");
-    write_sequence(&scratch.0);
-    let victim = frame_file(&scratch.0, 2);
+    let scratch = ScratchDir::new("camera", "truncated");
+    write_sequence(scratch.path());
+    let victim = frame_file(scratch.path(), 2);
     let bytes = std::fs::read(&victim).unwrap();
     std::fs::write(&victim, &bytes[..bytes.len() - 100]).unwrap();
-    let error = first_error(&scratch.0);
+    let error = first_error(scratch.path());
     match &error {
         CameraError::File(FileSequenceError::Truncated {
             path,
@@ -204,41 +197,41 @@ fn a_truncated_frame_is_reported_with_its_file_and_frame() {
 
 #[test]
 fn a_corrupt_header_is_not_a_pgm() {
-    let scratch = Scratch::new("corrupt");
-    write_sequence(&scratch.0);
-    let victim = frame_file(&scratch.0, 4);
+    let scratch = ScratchDir::new("camera", "corrupt");
+    write_sequence(scratch.path());
+    let victim = frame_file(scratch.path(), 4);
     std::fs::write(&victim, b"P6\n64 48\n255\n").unwrap();
-    let error = first_error(&scratch.0);
+    let error = first_error(scratch.path());
     assert!(
         matches!(&error, CameraError::File(FileSequenceError::NotPgm { path, sequence: 4, .. }) if path == &victim),
         "{error:?}"
     );
     std::fs::write(&victim, b"P5\n64 x\n255\n").unwrap();
     assert!(matches!(
-        first_error(&scratch.0),
+        first_error(scratch.path()),
         CameraError::File(FileSequenceError::NotPgm { sequence: 4, .. })
     ));
     std::fs::write(&victim, b"P5\n64 48\n65535\n").unwrap();
     assert!(matches!(
-        first_error(&scratch.0),
+        first_error(scratch.path()),
         CameraError::File(FileSequenceError::NotPgm { sequence: 4, .. })
     ));
     std::fs::write(&victim, b"").unwrap();
     assert!(matches!(
-        first_error(&scratch.0),
+        first_error(scratch.path()),
         CameraError::File(FileSequenceError::NotPgm { sequence: 4, .. })
     ));
 }
 
 #[test]
 fn a_frame_of_the_wrong_size_or_with_extra_bytes_is_reported() {
-    let scratch = Scratch::new("wrong-size");
-    write_sequence(&scratch.0);
-    let victim = frame_file(&scratch.0, 1);
+    let scratch = ScratchDir::new("camera", "wrong-size");
+    write_sequence(scratch.path());
+    let victim = frame_file(scratch.path(), 1);
     let mut small = b"P5\n# a comment\n32 48\n255\n".to_vec();
     small.extend(std::iter::repeat_n(7u8, 32 * 48));
     std::fs::write(&victim, &small).unwrap();
-    let error = first_error(&scratch.0);
+    let error = first_error(scratch.path());
     assert!(
         matches!(
             &error,
@@ -254,11 +247,11 @@ fn a_frame_of_the_wrong_size_or_with_extra_bytes_is_reported() {
         "{error:?}"
     );
 
-    let mut long = std::fs::read(frame_file(&scratch.0, 0)).unwrap();
+    let mut long = std::fs::read(frame_file(scratch.path(), 0)).unwrap();
     long.extend_from_slice(&[1, 2, 3]);
     std::fs::write(&victim, &long).unwrap();
     assert!(matches!(
-        first_error(&scratch.0),
+        first_error(scratch.path()),
         CameraError::File(FileSequenceError::TrailingBytes {
             sequence: 1,
             extra: 3,
@@ -269,11 +262,11 @@ fn a_frame_of_the_wrong_size_or_with_extra_bytes_is_reported() {
 
 #[test]
 fn a_missing_frame_file_names_the_file() {
-    let scratch = Scratch::new("missing");
-    write_sequence(&scratch.0);
-    let victim = frame_file(&scratch.0, 5);
+    let scratch = ScratchDir::new("camera", "missing");
+    write_sequence(scratch.path());
+    let victim = frame_file(scratch.path(), 5);
     std::fs::remove_file(&victim).unwrap();
-    let error = first_error(&scratch.0);
+    let error = first_error(scratch.path());
     assert!(
         matches!(&error, CameraError::File(FileSequenceError::Io { path, .. }) if path == &victim),
         "{error:?}"
@@ -282,9 +275,9 @@ fn a_missing_frame_file_names_the_file() {
 
 #[test]
 fn damaged_indexes_are_reported_by_line() {
-    let scratch = Scratch::new("index");
-    write_sequence(&scratch.0);
-    let index = scratch.0.join(INDEX_FILE);
+    let scratch = ScratchDir::new("camera", "index");
+    write_sequence(scratch.path());
+    let index = scratch.join(INDEX_FILE);
     let cases: [(&str, usize); 5] = [
         ("seq,time,file\n0,1,frame-00000000.pgm\n", 1),
         ("sequence,capture_time_ns,file\n0,1\n", 2),
@@ -300,7 +293,7 @@ fn damaged_indexes_are_reported_by_line() {
     ];
     for (text, bad_line) in cases {
         std::fs::write(&index, text).unwrap();
-        let error = first_error(&scratch.0);
+        let error = first_error(scratch.path());
         assert!(
             matches!(&error, CameraError::File(FileSequenceError::BadIndexLine { path, line, .. })
                 if path == &index && *line == bad_line),
@@ -309,7 +302,7 @@ fn damaged_indexes_are_reported_by_line() {
     }
     std::fs::write(&index, "sequence,capture_time_ns,file\n").unwrap();
     assert!(matches!(
-        first_error(&scratch.0),
+        first_error(scratch.path()),
         CameraError::File(FileSequenceError::EmptySequence { .. })
     ));
     std::fs::write(
@@ -318,7 +311,7 @@ fn damaged_indexes_are_reported_by_line() {
     )
     .unwrap();
     assert!(matches!(
-        first_error(&scratch.0),
+        first_error(scratch.path()),
         CameraError::File(FileSequenceError::SequenceNotIncreasing {
             sequence: 0,
             previous: 1
@@ -326,15 +319,15 @@ fn damaged_indexes_are_reported_by_line() {
     ));
     std::fs::remove_file(&index).unwrap();
     assert!(matches!(
-        first_error(&scratch.0),
+        first_error(scratch.path()),
         CameraError::File(FileSequenceError::Io { path, .. }) if path == index
     ));
 }
 
 #[test]
 fn the_writer_refuses_inconsistent_frames() {
-    let scratch = Scratch::new("writer");
-    let mut writer = FileSequenceWriter::create(&scratch.0).unwrap();
+    let scratch = ScratchDir::new("camera", "writer");
+    let mut writer = FileSequenceWriter::create(scratch.path()).unwrap();
     let frame = padded_frame(0);
     writer
         .write(3, Duration::from_millis(5), WIDTH, HEIGHT, STRIDE, &frame)
@@ -374,7 +367,7 @@ fn the_writer_refuses_inconsistent_frames() {
     ));
     assert_eq!(writer.finish().unwrap(), 1);
     // A standard P5 header: what any PGM reader expects.
-    let bytes = std::fs::read(frame_file(&scratch.0, 3)).unwrap();
+    let bytes = std::fs::read(frame_file(scratch.path(), 3)).unwrap();
     assert!(bytes.starts_with(b"P5\n64 48\n255\n"));
     assert_eq!(
         bytes.len(),
@@ -384,9 +377,14 @@ fn the_writer_refuses_inconsistent_frames() {
 
 #[test]
 fn next_frame_into_writes_the_frame_into_the_callers_buffer() {
-    let scratch = Scratch::new("into");
-    write_sequence(&scratch.0);
-    let mut source = open(&scratch.0, ReplayRate::FramesPerSecond(1000), AtEnd::Stop).unwrap();
+    let scratch = ScratchDir::new("camera", "into");
+    write_sequence(scratch.path());
+    let mut source = open(
+        scratch.path(),
+        ReplayRate::FramesPerSecond(1000),
+        AtEnd::Stop,
+    )
+    .unwrap();
     let mut destination = vec![std::mem::MaybeUninit::<u8>::uninit(); (WIDTH * HEIGHT) as usize];
     let start = destination.as_ptr() as usize;
     let (info, written) = source.next_frame_into(PATIENCE, &mut destination).unwrap();
@@ -408,8 +406,8 @@ fn next_frame_into_writes_the_frame_into_the_callers_buffer() {
 
 #[test]
 fn looping_a_sequence_without_a_recorded_rate_needs_a_given_rate() {
-    let scratch = Scratch::new("no-rate");
-    let mut writer = FileSequenceWriter::create(&scratch.0).unwrap();
+    let scratch = ScratchDir::new("camera", "no-rate");
+    let mut writer = FileSequenceWriter::create(scratch.path()).unwrap();
     writer
         .write(
             0,
@@ -421,7 +419,7 @@ fn looping_a_sequence_without_a_recorded_rate_needs_a_given_rate() {
         )
         .unwrap();
     writer.finish().unwrap();
-    let error = open(&scratch.0, ReplayRate::Recorded, AtEnd::Loop).unwrap_err();
+    let error = open(scratch.path(), ReplayRate::Recorded, AtEnd::Loop).unwrap_err();
     assert!(
         matches!(
             error,
@@ -429,7 +427,12 @@ fn looping_a_sequence_without_a_recorded_rate_needs_a_given_rate() {
         ),
         "{error:?}"
     );
-    let mut source = open(&scratch.0, ReplayRate::FramesPerSecond(1000), AtEnd::Loop).unwrap();
+    let mut source = open(
+        scratch.path(),
+        ReplayRate::FramesPerSecond(1000),
+        AtEnd::Loop,
+    )
+    .unwrap();
     assert_eq!(source.next_frame(PATIENCE).unwrap().sequence, 0);
     assert_eq!(source.next_frame(PATIENCE).unwrap().sequence, 1);
 }

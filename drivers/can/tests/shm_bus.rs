@@ -6,11 +6,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use vservo_can::{CanFrame, CanId, CanTransport, RING_SLOTS, ShmBusMember, bus_path, conformance};
-
-/// A bus name no other test (or test run) uses.
-fn unique(test: &str) -> String {
-    format!("test-{}-{test}", std::process::id())
-}
+use vservo_test_support::{KillOnDrop, unique_name, wait_for_exit};
 
 fn frame(id: u16, payload: &[u8]) -> CanFrame {
     CanFrame::data(CanId::Standard(id), payload).unwrap()
@@ -18,7 +14,7 @@ fn frame(id: u16, payload: &[u8]) -> CanFrame {
 
 #[test]
 fn shm_bus_passes_the_conformance_suite() {
-    let name = unique("conformance");
+    let name = unique_name("can", "conformance");
     conformance::run_all(|| ShmBusMember::open(&name).unwrap());
     assert!(
         !bus_path(&name).exists(),
@@ -28,7 +24,7 @@ fn shm_bus_passes_the_conformance_suite() {
 
 #[test]
 fn a_reader_a_whole_ring_behind_counts_the_lost_frames() {
-    let name = unique("lapped");
+    let name = unique_name("can", "lapped");
     let mut sender = ShmBusMember::open(&name).unwrap();
     let mut reader = ShmBusMember::open(&name).unwrap();
     let extra = 10u64;
@@ -50,7 +46,7 @@ fn a_reader_a_whole_ring_behind_counts_the_lost_frames() {
 
 #[test]
 fn the_last_member_to_leave_removes_the_file() {
-    let name = unique("lifecycle");
+    let name = unique_name("can", "lifecycle");
     let first = ShmBusMember::open(&name).unwrap();
     let second = ShmBusMember::open(&name).unwrap();
     assert_eq!(first.members(), 2);
@@ -61,12 +57,15 @@ fn the_last_member_to_leave_removes_the_file() {
     assert!(!bus_path(&name).exists());
 }
 
-fn echo(name: &str) -> std::process::Child {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_vservo-canbus-echo"))
-        .arg(name)
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("start vservo-canbus-echo");
+/// A `vservo-canbus-echo` member of bus `name` (killed if the test ends before it does).
+fn echo(name: &str) -> KillOnDrop {
+    let mut child = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_vservo-canbus-echo"))
+            .arg(name)
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("start vservo-canbus-echo"),
+    );
     let mut joined = String::new();
     BufReader::new(child.stdout.as_mut().unwrap())
         .read_line(&mut joined)
@@ -75,19 +74,22 @@ fn echo(name: &str) -> std::process::Child {
     child
 }
 
-fn finish(mut child: std::process::Child) -> String {
-    let status = child.wait().unwrap();
-    let mut out = String::new();
-    std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut out).unwrap();
-    assert!(status.success(), "{status:?} {out}");
-    out
+fn finish(mut child: KillOnDrop) -> String {
+    let exited = wait_for_exit(&mut child, Duration::from_secs(60));
+    assert!(
+        exited.status.success(),
+        "{:?} {}",
+        exited.status,
+        exited.stdout
+    );
+    exited.stdout
 }
 
 /// Frames cross to another process and back, one at a time and in a burst, in order; a
 /// third member in this process sees both directions, in one order.
 #[test]
 fn frames_cross_to_another_process_and_back_in_order() {
-    let name = unique("two-process");
+    let name = unique_name("can", "two-process");
     let mut parent = ShmBusMember::open(&name).unwrap();
     let mut listener = ShmBusMember::open(&name).unwrap();
     let child = echo(&name);
@@ -155,7 +157,7 @@ fn frames_cross_to_another_process_and_back_in_order() {
 /// and removed when the last live member leaves.
 #[test]
 fn a_stale_file_of_a_killed_process_is_reused_and_removed() {
-    let name = unique("stale");
+    let name = unique_name("can", "stale");
     let mut child = echo(&name);
     child.kill().unwrap();
     child.wait().unwrap();
@@ -180,7 +182,7 @@ static ALLOCATOR: vservo_test_support::CountingAllocator = vservo_test_support::
 
 #[test]
 fn sending_and_receiving_do_not_allocate() {
-    let name = unique("no-alloc");
+    let name = unique_name("can", "no-alloc");
     let mut sender = ShmBusMember::open(&name).unwrap();
     let mut reader = ShmBusMember::open(&name).unwrap();
     let sent = frame(0x181, &[1, 2, 3, 4]);

@@ -126,6 +126,7 @@ fn copy_dir(from: &Path, to: &Path) -> Result<(), CellConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vservo_test_support::ScratchDir;
 
     fn workspace_config() -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/vservo.toml")
@@ -137,8 +138,7 @@ mod tests {
 
     #[test]
     fn the_copy_has_a_private_bus_and_the_requested_priorities_only() {
-        let destination =
-            std::env::temp_dir().join(format!("vservo-cell-bench-test-{}", std::process::id()));
+        let destination = ScratchDir::new("cell-bench", "config");
         let overrides = Overrides {
             bus: "bench-test".into(),
             priorities: vec![("joints".into(), 80), ("camera".into(), 70)],
@@ -175,6 +175,5 @@ mod tests {
             original["bus"]["interface"].as_str(),
             Some("user:vservo-cell")
         );
-        std::fs::remove_dir_all(&destination).unwrap();
     }
 }

@@ -1,11 +1,13 @@
 //! Test-only: the controller's side of a running joint-driver process. [`Controller`]
 //! publishes set points and collects the joint states of a namespace; [`follow_hold_stop`]
-//! is the exchange both the host-bus and the vcan process tests check; [`Children`] ends the
-//! processes a test started, also when it fails half-way. Assertions go by received joint
-//! states, never by wall time (the patience only detects a broken exchange).
+//! is the exchange both the host-bus and the vcan process tests check; [`Children`]
+//! (`vservo_test_support::Children`) ends the processes a test started, also when it fails
+//! half-way. Assertions go by received joint states, never by wall time (the patience only
+//! detects a broken exchange).
 
-use std::process::{Child, ExitStatus};
 use std::time::{Duration, Instant};
+
+pub use vservo_test_support::Children;
 
 use vservo_messages::iceoryx2::prelude::{Node, WaitSet, ipc};
 use vservo_messages::{
@@ -248,63 +250,4 @@ pub fn follow_hold_stop(controller: &mut Controller, stream: &Stream) -> StreamR
         );
     }
     StreamRun { first, at_stop }
-}
-
-/// The processes a test started, killed (SIGKILL) if they are still running when it ends.
-#[derive(Default)]
-pub struct Children(pub Vec<(&'static str, Child)>);
-
-impl Children {
-    pub fn push(&mut self, name: &'static str, child: Child) {
-        self.0.push((name, child));
-    }
-
-    /// SIGTERM to the child `name` and its exit (SIGKILL and panic after `patience`): the
-    /// status and its standard output.
-    pub fn terminate(&mut self, name: &str, patience: Duration) -> (ExitStatus, String) {
-        let index = self
-            .0
-            .iter()
-            .position(|(n, _)| *n == name)
-            .unwrap_or_else(|| panic!("no child {name}"));
-        let (_, mut child) = self.0.remove(index);
-        // SAFETY: kill(2) on a child this test started.
-        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-        let start = Instant::now();
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                let mut out = String::new();
-                if let Some(mut stdout) = child.stdout.take() {
-                    std::io::Read::read_to_string(&mut stdout, &mut out).unwrap();
-                }
-                return (status, out);
-            }
-            if start.elapsed() > patience {
-                let _ = child.kill();
-                panic!("{name} did not exit after SIGTERM");
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    }
-
-    /// SIGKILL to the child `name`, reaped.
-    pub fn kill(&mut self, name: &str) {
-        let index = self
-            .0
-            .iter()
-            .position(|(n, _)| *n == name)
-            .unwrap_or_else(|| panic!("no child {name}"));
-        let (_, mut child) = self.0.remove(index);
-        child.kill().unwrap();
-        child.wait().unwrap();
-    }
-}
-
-impl Drop for Children {
-    fn drop(&mut self) {
-        for (_, child) in &mut self.0 {
-            let _ = child.kill();
-            let _ = child.wait();
-        }
-    }
 }

@@ -3,6 +3,7 @@
 use std::path::Path;
 use vservo_scenario_tests::scenarios_dir;
 use vservo_sim::scenario::Scenario;
+use vservo_test_support::ScratchDir;
 
 fn seed_text() -> String {
     std::fs::read_to_string(scenarios_dir().join("seed-general.toml")).unwrap()
@@ -93,7 +94,7 @@ fn bad_values_name_their_field() {
 
 #[test]
 fn a_bad_robot_file_is_named_with_its_key() {
-    let dir = std::env::temp_dir().join(format!("vservo-robot-test-{}", std::process::id()));
+    let dir = ScratchDir::new("scenarios", "robot");
     std::fs::create_dir_all(dir.join("scenarios")).unwrap();
     std::fs::create_dir_all(dir.join("robots")).unwrap();
     let robot = std::fs::read_to_string(scenarios_dir().join("../robots/crs-a255.toml"))
@@ -126,5 +127,4 @@ fn a_bad_robot_file_is_named_with_its_key() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("robot.joints_start"), "{e}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }

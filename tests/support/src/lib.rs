@@ -1,55 +1,40 @@
-//! Test-only helpers. [`CountingAllocator`] counts heap allocations per thread; a test file
-//! installs it with `#[global_allocator]` and measures a closure with [`counting`].
+//! Test-only helpers shared by the crates' test suites, so that each is written once:
+//!
+//! - [`alloc`]: the counting global allocator of the zero-allocation tests
+//!   ([`count_allocations!`] installs it with its self-test; [`counting`],
+//!   [`counting_bytes`]);
+//! - [`unique_name`]: a name (iceoryx2 namespace, bus, file) no other test process uses;
+//! - [`ScratchDir`]: a fresh temporary directory removed with its contents when dropped;
+//! - [`process`]: child processes a test starts — killed when the test ends however it ends
+//!   ([`KillOnDrop`], [`Children`]), signalled ([`signal`]), waited for with a time-out
+//!   ([`wait_for_exit`]).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+pub mod alloc;
+pub mod process;
+mod scratch;
 
-/// Counts allocations per thread, so tests running in parallel do not disturb each other.
-pub struct CountingAllocator;
+pub use alloc::{CountingAllocator, allocations, bytes_allocated, counting, counting_bytes};
+pub use process::{Children, Exited, KillOnDrop, signal, wait_for_exit};
+pub use scratch::ScratchDir;
 
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-    static BYTES: Cell<usize> = const { Cell::new(0) };
+/// `vservo-<suite>-test-<pid>-<test>`: a name no other test of another run (process) uses and,
+/// with a distinct `test`, no other test of this one — for iceoryx2 namespaces, shared-memory
+/// buses and temporary files. `suite` names the test suite (e.g. the crate: `messages`).
+pub fn unique_name(suite: &str, test: &str) -> String {
+    format!("vservo-{suite}-test-{}-{test}", std::process::id())
 }
 
-unsafe impl GlobalAlloc for CountingAllocator {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        let _ = BYTES.try_with(|c| c.set(c.get() + layout.size()));
-        unsafe { System.alloc(layout) }
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unique_names_carry_the_suite_the_pid_and_the_test() {
+        let name = unique_name("messages", "streams");
+        assert_eq!(
+            name,
+            format!("vservo-messages-test-{}-streams", std::process::id())
+        );
+        assert_ne!(name, unique_name("messages", "commands"));
     }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-        let _ = BYTES.try_with(|c| c.set(c.get() + new_size));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-/// Heap allocations made by this thread so far.
-pub fn allocations() -> usize {
-    ALLOCATIONS.with(Cell::get)
-}
-
-/// Runs `f` and returns its result with the number of heap allocations it made.
-pub fn counting<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    let before = allocations();
-    let out = f();
-    (out, allocations() - before)
-}
-
-/// Bytes requested from the heap by this thread so far (a reallocation counts its new size).
-pub fn bytes_allocated() -> usize {
-    BYTES.with(Cell::get)
-}
-
-/// Runs `f` and returns its result with the allocations and bytes it requested.
-pub fn counting_bytes<T>(f: impl FnOnce() -> T) -> (T, usize, usize) {
-    let (count, bytes) = (allocations(), bytes_allocated());
-    let out = f();
-    (out, allocations() - count, bytes_allocated() - bytes)
 }

@@ -10,11 +10,12 @@ use std::time::{Duration, Instant};
 use vservo_launcher::LauncherConfig;
 use vservo_messages::iceoryx2::node::NodeView;
 use vservo_messages::iceoryx2::prelude::*;
+use vservo_test_support::{ScratchDir, unique_name};
 
 pub const STANDIN: &str = env!("CARGO_BIN_EXE_vservo-standin");
 
 pub struct Bench {
-    pub dir: PathBuf,
+    pub dir: ScratchDir,
     pub namespace: String,
     pub events: PathBuf,
 }
@@ -35,10 +36,9 @@ impl Bench {
     pub fn new(tag: &str) -> Self {
         static COUNT: AtomicUsize = AtomicUsize::new(0);
         let n = COUNT.fetch_add(1, Ordering::SeqCst);
-        let namespace = format!("launcher-test-{tag}-{}-{n}", std::process::id());
-        let dir = std::env::temp_dir().join(&namespace);
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("create the bench folder");
+        let test = format!("{tag}-{n}");
+        let namespace = unique_name("launcher", &test);
+        let dir = ScratchDir::new("launcher", &test);
         let events = dir.join("events.log");
         Self {
             dir,
@@ -184,12 +184,6 @@ impl Bench {
         )
         .expect("list iceoryx2 nodes");
         count
-    }
-}
-
-impl Drop for Bench {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
 

@@ -143,12 +143,13 @@ fn referenced_file(text: &str, base: &Path) -> Option<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vservo_test_support::ScratchDir;
 
     #[test]
     fn the_copies_use_the_namespace_bus_the_velocity_and_absolute_references() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/vservo.toml");
         let mut config = LauncherConfig::load(&root).expect("shipped vservo.toml");
-        let dir = std::env::temp_dir().join(format!("vservo-demo-configs-{}", std::process::id()));
+        let dir = ScratchDir::new("demo", "configs");
         prepare(&mut config, &dir, "demo-ns", Some([1.5, 0.0, 0.0])).expect("copies");
 
         let cell = config
@@ -189,6 +190,5 @@ mod tests {
                 .expect("parse");
         assert_eq!(copy["bus"]["interface"].as_str(), Some("user:demo-ns-cell"));
         assert!(Path::new(copy["joints"].as_str().expect("joints")).is_absolute());
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }
