@@ -11,6 +11,7 @@ pub mod camera;
 pub mod circle;
 pub mod ekf;
 pub mod features;
+pub mod figures;
 pub mod homography;
 pub mod hvs;
 pub mod ibvs;

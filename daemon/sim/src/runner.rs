@@ -18,6 +18,7 @@ use std::time::Instant;
 use vservo_math::MAX_FEATURES;
 use vservo_math::ekf::PoseEkf;
 use vservo_math::features::ImagePoints;
+use vservo_math::figures::{retreat, settled};
 use vservo_math::ibvs::Screw;
 use vservo_math::pnp::{PnpOptions, pose_from_points};
 use vservo_math::pose::{isometry_from_pose_vector, theta_u};
@@ -101,7 +102,7 @@ fn run_with_plant(
     let mut rows = Vec::with_capacity(steps + 1);
     let start_depth = start.translation.vector.z;
     let goal_depth = goal_pose.translation.vector.z;
-    let mut max_depth = f64::MIN;
+    let mut depths = Vec::with_capacity(steps + 1);
     let mut min_visible = n;
     let mut step_time = std::time::Duration::ZERO;
     let mut initialised = false;
@@ -110,7 +111,7 @@ fn run_with_plant(
         let t = k as f64 * dt;
         let object = Translation3::from(velocity * t) * object_start;
         let truth = plant.camera_in_world().inverse() * object;
-        max_depth = max_depth.max(truth.translation.vector.z);
+        depths.push(truth.translation.vector.z);
 
         // Image formation: true pixels, then what the tracker would measure.
         let mut true_pixels = [[f64::NAN; 2]; MAX_FEATURES];
@@ -198,7 +199,7 @@ fn run_with_plant(
         final_pixel_rms: last.pixel_rms,
         final_translation_error_cm,
         final_rotation_error_rad,
-        max_retreat_cm: (max_depth - start_depth.max(goal_depth)).max(0.0),
+        max_retreat_cm: retreat(depths, start_depth, goal_depth),
         min_visible_features: min_visible,
         steps: rows.len(),
         mean_step_us: step_time.as_secs_f64() * 1e6 / rows.len() as f64,
@@ -233,14 +234,10 @@ fn initialise(
     Ok(true)
 }
 
-/// The first time after which the pixel RMS stays ≤ 1 px; `None` if it ends above.
+/// The settle time (`vservo_math::figures::settled`): the first time after which the pixel
+/// RMS stays ≤ 1 px; `None` if it ends above.
 fn settle_time(rows: &[TraceRow]) -> Option<f64> {
     // NaN or infinite (a feature behind the camera) counts as not settled.
-    let settled = |r: &TraceRow| r.pixel_rms.is_finite() && r.pixel_rms <= SETTLED_PX;
-    let last_above = rows.iter().rposition(|r| !settled(r));
-    match last_above {
-        None => Some(rows.first()?.t),
-        Some(i) if i + 1 < rows.len() => Some(rows[i + 1].t),
-        Some(_) => None,
-    }
+    let within = |r: &TraceRow| r.pixel_rms.is_finite() && r.pixel_rms <= SETTLED_PX;
+    settled(rows, |r| r.t, within).map(|s| s.time)
 }

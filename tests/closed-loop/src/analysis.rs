@@ -49,8 +49,9 @@ pub fn seconds_between(a: &TruthSample, b: &TruthSample) -> f64 {
     b.time_ns.saturating_sub(a.time_ns) as f64 * 1e-9
 }
 
-/// Time from the first of `truths` to the sample from which every later one is within
-/// `tolerance` of `goal`, if that holds for at least `hold` up to the last sample.
+/// The settle time (`vservo_math::figures::settled`): from the first of `truths` to when the
+/// pose last entered `tolerance` of `goal` and stayed there up to the last sample, if that
+/// holds for at least `hold` up to the last sample.
 pub fn settle_time(
     truths: &[TruthSample],
     goal: &Isometry3<f64>,
@@ -59,15 +60,12 @@ pub fn settle_time(
 ) -> Option<Duration> {
     let first = truths.first()?;
     let last = truths.last()?;
-    let settled = match truths
-        .iter()
-        .rposition(|t| !PoseError::between(&t.object_in_camera, goal).within(tolerance))
-    {
-        Some(out) if out + 1 < truths.len() => out + 1,
-        Some(_) => return None,
-        None => 0,
-    };
-    let at = &truths[settled];
+    let settled = vservo_math::figures::settled(
+        truths,
+        |t| seconds_between(first, t),
+        |t| PoseError::between(&t.object_in_camera, goal).within(tolerance),
+    )?;
+    let at = &truths[settled.index];
     (seconds_between(at, last) >= hold.as_secs_f64())
         .then(|| Duration::from_secs_f64(seconds_between(first, at)))
 }
@@ -204,15 +202,17 @@ pub fn largest_displacement(truths: &[TruthSample]) -> f64 {
     })
 }
 
-/// The camera's retreat: the largest object depth Z (cm) minus the start depth.
-pub fn retreat_cm(truths: &[TruthSample]) -> f64 {
+/// The camera's retreat (`vservo_math::figures::retreat`): how far the object depth Z (cm)
+/// went beyond both the first truth's and `goal_depth`.
+pub fn retreat_cm(truths: &[TruthSample], goal_depth: f64) -> f64 {
     let Some(first) = truths.first() else {
         return 0.0;
     };
-    let z0 = first.object_in_camera.translation.z;
-    truths
-        .iter()
-        .fold(0.0, |m, t| m.max(t.object_in_camera.translation.z - z0))
+    vservo_math::figures::retreat(
+        truths.iter().map(|t| t.object_in_camera.translation.z),
+        first.object_in_camera.translation.z,
+        goal_depth,
+    )
 }
 
 /// How a path of joint positions approaches a goal, by the largest joint distance to it
@@ -385,7 +385,7 @@ mod tests {
         assert_eq!(figures.at_rest_after, Some(Duration::from_millis(155)));
         let (ratio, _) = largest_step_ratio(&truths, &[0.5; 6], 0.0);
         assert!((ratio - 2.0).abs() < 1e-9);
-        assert!((retreat_cm(&truths)).abs() < 1e-12);
+        assert!((retreat_cm(&truths, 30.0)).abs() < 1e-12);
     }
 
     #[test]

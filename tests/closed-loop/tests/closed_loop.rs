@@ -253,7 +253,7 @@ fn retreat_under(law: &str) -> (f64, Duration) {
     cell.ctl_until_accepted(&["start", "--law", law], Duration::from_secs(10))
         .unwrap();
     let settled = converge(&cell, &goal, since, &format!("{law} retreat case"));
-    let retreat = retreat_cm(cell.record().unwrap().truths_since(since));
+    let retreat = retreat_cm(cell.record().unwrap().truths_since(since), goal[2]);
     println!(
         "retreat case, {law}: camera retreat {retreat:.3} cm, settled after {:.2} s",
         settled.as_secs_f64()

@@ -3,6 +3,7 @@
 
 use nalgebra::Isometry3;
 use serde::Serialize;
+use vservo_math::figures::{retreat, settled};
 use vservo_math::pose::{isometry_from_pose_vector, pose_vector_from_isometry};
 
 /// Within this of the goal a run has settled (the chapter's tolerance).
@@ -55,34 +56,29 @@ impl Sample {
     }
 }
 
-/// The time of the first sample after which every sample is within tolerance; `None` if
-/// the last sample is outside (or there is none).
+/// The settle time (s since the goal was sent, `vservo_math::figures::settled`): when the
+/// error last entered the tolerance and stayed; `None` if the last sample is outside (or
+/// there is none).
 pub fn settle_time(samples: &[Sample]) -> Option<f64> {
-    match samples.iter().rposition(|s| !s.within_tolerance()) {
-        None => samples.first().map(|s| s.t),
-        Some(last_outside) => samples.get(last_outside + 1).map(|s| s.t),
-    }
+    settled(samples, |s| s.t, Sample::within_tolerance).map(|s| s.time)
 }
 
 /// How long the samples have been within tolerance at their end (s).
 pub fn time_settled(samples: &[Sample]) -> f64 {
-    match (settle_time(samples), samples.last()) {
-        (Some(since), Some(last)) => last.t - since,
-        _ => 0.0,
-    }
+    settled(samples, |s| s.t, Sample::within_tolerance).map_or(0.0, |s| s.held)
 }
 
 /// How far the camera backed away along its optical axis beyond the start and goal depths
-/// (cm, ≥ 0): the object's largest depth minus the larger of the two.
+/// (cm, ≥ 0, `vservo_math::figures::retreat`), the start being the first sample.
 pub fn largest_retreat(samples: &[Sample], goal_depth: f64) -> f64 {
     let Some(first) = samples.first() else {
         return 0.0;
     };
-    let deepest = samples
-        .iter()
-        .map(|s| s.object_in_camera[2])
-        .fold(f64::NEG_INFINITY, f64::max);
-    (deepest - first.object_in_camera[2].max(goal_depth)).max(0.0)
+    retreat(
+        samples.iter().map(|s| s.object_in_camera[2]),
+        first.object_in_camera[2],
+        goal_depth,
+    )
 }
 
 /// Mean and largest position and rotation error over the samples with `t >= from`.
