@@ -17,6 +17,7 @@ use vservo_math::robot::{
     scale_linear_rows,
 };
 use vservo_math::servo::{Estimate, Goal, LawKind, ServoTask};
+use vservo_messages::latency::LatencyWindow;
 use vservo_messages::{
     CameraVelocity, ControllerState, ControllerStatus, GoalKind, JointSetpoint, JointState,
     JointStreamState, LawCode, OperatorCommand, OperatorRequest, OperatorResponse, PoseEstimate,
@@ -24,7 +25,6 @@ use vservo_messages::{
 };
 
 use crate::config::ControllerConfig;
-use crate::latency::{LatencyWindow, WINDOW};
 use crate::safety::{decelerate, limit_acceleration, margin_factor, singularity_factor};
 
 /// What one step publishes: the set point first, then the screw actually commanded.
@@ -197,9 +197,12 @@ pub struct Controller {
     session_start_ns: u64,
     output: Output,
     report: SafetyReport,
+    /// Latency from capture to the camera's, the tracker's and this controller's publish.
     latency: [LatencyWindow; 3],
-    scratch: [u64; WINDOW],
 }
+
+/// Latency samples per stage: 10 s at 100 Hz.
+const LATENCY_WINDOW: usize = 1024;
 
 impl Controller {
     /// A controller in Idle with the configured law and goal.
@@ -233,8 +236,7 @@ impl Controller {
             session_start_ns: 0,
             output: Output::default(),
             report: SafetyReport::default(),
-            latency: Default::default(),
-            scratch: [0; WINDOW],
+            latency: core::array::from_fn(|_| LatencyWindow::new(LATENCY_WINDOW)),
             config,
         };
         controller.update_goal_pixels();
@@ -1008,8 +1010,8 @@ impl Controller {
         let n = self.config.model_len;
         goal_features[..n].copy_from_slice(&self.goal_pixels[..n]);
         let mut latency = [vservo_messages::LatencyStatistics::default(); 4];
-        for (out, window) in latency.iter_mut().zip(&self.latency) {
-            *out = window.statistics(&mut self.scratch);
+        for (out, window) in latency.iter_mut().zip(&mut self.latency) {
+            *out = window.statistics();
         }
         latency[3] = self.joints.end_to_end;
         ControllerStatus {

@@ -11,7 +11,6 @@
 
 pub mod config;
 mod controller;
-pub mod latency;
 pub mod process;
 pub mod safety;
 

@@ -15,9 +15,10 @@ use std::time::Duration;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use vservo_can::{CanError, CanTransport, open_transport};
+use vservo_messages::latency::LatencyWindow;
 use vservo_messages::{
-    BusStatistics, Inlet, JointSetpoint, JointState, JointStreamState, LatencyStatistics,
-    MessageError, Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
+    BusStatistics, Inlet, JointSetpoint, JointState, JointStreamState, MessageError, Outlet,
+    Services, Shutdown, Sleeper, Stamp, Wake, open_node,
 };
 
 use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realtime};
@@ -83,58 +84,9 @@ impl std::fmt::Display for RunStats {
     }
 }
 
-/// Capture → CAN-write latencies of the last [`WINDOW`] set points, for p50/p99 without
-/// allocating per cycle.
-const WINDOW: usize = 128;
-
-#[derive(Debug)]
-struct LatencyWindow {
-    samples: [u64; WINDOW],
-    next: usize,
-    filled: usize,
-    total: u64,
-    max_ns: u64,
-}
-
-impl LatencyWindow {
-    fn new() -> Self {
-        Self {
-            samples: [0; WINDOW],
-            next: 0,
-            filled: 0,
-            total: 0,
-            max_ns: 0,
-        }
-    }
-
-    fn record(&mut self, latency_ns: u64) {
-        self.samples[self.next] = latency_ns;
-        self.next = (self.next + 1) % WINDOW;
-        self.filled = (self.filled + 1).min(WINDOW);
-        self.total += 1;
-        self.max_ns = self.max_ns.max(latency_ns);
-    }
-
-    fn statistics(&self) -> LatencyStatistics {
-        let mut sorted = [0u64; WINDOW];
-        let window = &mut sorted[..self.filled];
-        window.copy_from_slice(&self.samples[..self.filled]);
-        window.sort_unstable();
-        let quantile = |q: f64| {
-            if window.is_empty() {
-                0
-            } else {
-                window[((window.len() - 1) as f64 * q).round() as usize]
-            }
-        };
-        LatencyStatistics {
-            samples: self.total,
-            p50_ns: quantile(0.5),
-            p99_ns: quantile(0.99),
-            max_ns: self.max_ns,
-        }
-    }
-}
+/// Capture → CAN-write latencies of the last [`LATENCY_WINDOW`] set points (p50/p99/max in
+/// every `JointState`, without allocating per cycle).
+const LATENCY_WINDOW: usize = 128;
 
 fn stream_code(stream: StreamState) -> u32 {
     let state = match stream {
@@ -150,7 +102,7 @@ fn stream_code(stream: StreamState) -> u32 {
 /// fault the master latched.
 pub const FAULT_LATCHED: u32 = 1 << 8;
 
-fn joint_state(states: &JointStates, applied: Stamp, latency: &LatencyWindow) -> JointState {
+fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow) -> JointState {
     let mut message = JointState {
         applied,
         sample_time_ns: states.deadline_ns,
@@ -297,7 +249,7 @@ pub fn run_driver<T: CanTransport>(
 ) -> Result<RunStats, ProcessError> {
     driver.refuse_sessions_started_before(vservo_messages::monotonic_now_ns());
     let mut stats = RunStats::default();
-    let mut latency = LatencyWindow::new();
+    let mut latency = LatencyWindow::new(LATENCY_WINDOW);
     let mut applied = Stamp::default();
     let mut submitted: Option<(u64, Stamp)> = None;
     let config = driver.master().config();
@@ -356,7 +308,7 @@ pub fn run_driver<T: CanTransport>(
                 applied = stamp;
             }
         }
-        states_out.send_copy(joint_state(&states, applied, &latency))?;
+        states_out.send_copy(joint_state(&states, applied, &mut latency))?;
         if stopping {
             stats.stop_cycles += 1;
             let still = states.velocity[..joints].iter().all(|v| *v == 0.0);
@@ -478,21 +430,6 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn latency_window_reports_quantiles_of_the_recent_samples() {
-        let mut window = LatencyWindow::new();
-        assert_eq!(window.statistics(), LatencyStatistics::default());
-        for latency in 1..=200u64 {
-            window.record(latency * 1000);
-        }
-        let stats = window.statistics();
-        assert_eq!(stats.samples, 200);
-        assert_eq!(stats.max_ns, 200_000);
-        // The window holds the last 128: 73..=200 µs.
-        assert_eq!(stats.p50_ns, 137_000);
-        assert_eq!(stats.p99_ns, 199_000);
-    }
 
     #[test]
     fn a_missing_process_file_is_named_in_the_error() {

@@ -12,11 +12,14 @@
 //!   use [`Sleeper`] instead: the same sleep in `ppoll(2)` on the same descriptors, without
 //!   heap use.
 //!
+//! - [`latency`]: the sliding latency window behind every [`LatencyStatistics`] (one
+//!   nearest-rank percentile definition for the controller, the joint driver and the bench).
 //! - [`paths`]: the iceoryx2 root directory and shared-memory prefix every process and
 //!   `vservoctl` share (`VSERVO_IPC_ROOT`, `/etc/vservo/ipc.toml`, else iceoryx2's default).
 //!
 //! Payloads are in [`payloads`], names and QoS in [`services`]; docs/messages.md explains them.
 
+pub mod latency;
 pub mod paths;
 pub mod payloads;
 pub mod services;

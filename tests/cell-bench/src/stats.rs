@@ -1,5 +1,8 @@
 //! Latency distributions: p50/p99/max by nearest rank over every sample of the run (no
-//! sliding window, no interpolation: the p99 of 6 000 cycles is the 5 940th smallest).
+//! sliding window, no interpolation: the p99 of 6 000 cycles is the 5 940th smallest) —
+//! the definition of `vservo_messages::latency`, which the `status` table uses too.
+
+use vservo_messages::latency::nearest_rank;
 
 /// The distribution of one latency, ns.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -24,12 +27,6 @@ impl Distribution {
             max_ns: samples[samples.len() - 1],
         }
     }
-}
-
-/// The smallest sample with at least `percent` % of the samples at or below it.
-fn nearest_rank(sorted: &[u64], percent: usize) -> u64 {
-    let rank = (sorted.len() * percent).div_ceil(100).max(1);
-    sorted[rank - 1]
 }
 
 #[cfg(test)]
