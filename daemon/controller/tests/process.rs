@@ -10,6 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{Cell, SEED_GOAL, request, shipped_config};
+use vservo_controller::Reason;
 use vservo_messages::{
     CameraVelocity, ControllerState, JointSetpoint, OperatorCommand, OperatorRequest,
     OperatorResponse, Services, monotonic_now_ns, open_node,
@@ -145,8 +146,14 @@ fn the_process_serves_status_and_publishes_set_points_per_frame() {
     std::thread::sleep(Duration::from_millis(400));
     let status = call(request(OperatorCommand::Status)).status;
     assert_eq!(status.state, ControllerState::Holding as u32);
+    // Only the text crosses the process boundary; the time in it varies.
+    let stale = Reason::StaleInputs {
+        no_frame_for_ms: 0.0,
+    }
+    .to_string();
+    let stale_prefix = stale.trim_end_matches("0.0 ms");
     assert!(
-        status.last_reason.as_str().starts_with("stale inputs"),
+        status.last_reason.as_str().starts_with(stale_prefix),
         "{}",
         status.last_reason.as_str()
     );
@@ -179,7 +186,10 @@ fn the_process_serves_status_and_publishes_set_points_per_frame() {
     }
     let status = call(request(OperatorCommand::Status)).status;
     assert_eq!(status.state, ControllerState::Idle as u32);
-    assert_eq!(status.last_reason.as_str(), "operator stop");
+    assert_eq!(
+        status.last_reason.as_str(),
+        Reason::OperatorStop.to_string()
+    );
 
     let status = process.terminate(PATIENCE).status;
     assert!(status.success(), "{status:?}");

@@ -10,7 +10,10 @@ use common::{
     Cell, JOINTS_START, SEED_GOAL, assert_within_limits, joints, request, shipped_config,
 };
 use nalgebra::Vector6;
-use vservo_controller::{Command, Controller, ControllerConfig, GoalRequest};
+use vservo_controller::{
+    Command, Controller, ControllerConfig, GoalRefusal, GoalRequest, InputsProblem, JointsProblem,
+    Reason, Refusal, RequestError, SessionProblem, text,
+};
 use vservo_math::pose::isometry_from_pose_vector;
 use vservo_math::robot::{
     camera_screw_to_end_effector, conditioning, end_effector_screw_to_base, scale_linear_rows,
@@ -136,13 +139,12 @@ fn no_increment_enters_the_position_margin() {
     // A retarget there is refused (its joints lie in the margin) …
     let mut controller = started(&config, &mut cell);
     let goal = [0.0, 6.0, 30.0, 0.0, 0.0, 0.0];
-    let reason = controller
+    let refusal = controller
         .command(Command::Retarget(GoalRequest::Pose(goal)), cell.now_ns)
         .unwrap_err();
     assert!(
-        reason.as_str().contains("with margin"),
-        "{}",
-        reason.as_str()
+        matches!(refusal, Refusal::Goal(GoalRefusal::JointOutOfRange { .. })),
+        "{refusal}"
     );
     // … so take it as the configured goal (not checked) and servo towards it.
     config.goal_pose = isometry_from_pose_vector(&Vector6::from(goal));
@@ -239,7 +241,7 @@ fn near_a_singularity_the_motion_slows_down_and_at_it_the_controller_stops() {
     );
     assert!(s.increments.iter().all(|v| *v == 0.0));
     assert!(
-        controller.last_reason().starts_with("singularity"),
+        matches!(controller.last_reason(), Reason::Singularity { .. }),
         "{}",
         controller.last_reason()
     );
@@ -266,13 +268,20 @@ fn lost_features_bring_a_controlled_stop_within_the_acceleration_limit() {
             &mut previous,
             ControllerState::Holding,
         );
-        let reason = controller.last_reason().to_owned();
+        let reason = controller.last_reason();
         println!("case {case}: at rest after {frames} frames ({reason})");
         assert!(frames > 1, "decelerated over several frames, not at once");
-        match case {
-            0 | 1 => assert!(reason.starts_with("features lost"), "{reason}"),
-            _ => assert!(reason.starts_with("pose covariance too large"), "{reason}"),
-        }
+        let expected = match (case, reason) {
+            (0, Reason::Inputs(InputsProblem::NotTracking(_))) => true,
+            (1, Reason::Inputs(InputsProblem::TooFewFeatures { valid, needed })) => {
+                valid < needed && needed == config.safety.min_features
+            }
+            (2, Reason::Inputs(InputsProblem::PositionUncertain(sigma))) => {
+                sigma > config.safety.max_position_sigma_cm
+            }
+            _ => false,
+        };
+        assert!(expected, "case {case}: {reason:?}");
         // Holding stays holding when the features return: only the operator resumes.
         cell.tracking_state = TrackingState::Tracking;
         cell.hidden = [false; 8];
@@ -316,7 +325,11 @@ fn stale_inputs_bring_a_controlled_stop() {
             break;
         }
     }
-    assert!(controller.last_reason().starts_with("stale inputs"));
+    assert!(
+        matches!(controller.last_reason(), Reason::StaleInputs { no_frame_for_ms } if no_frame_for_ms > 0.0),
+        "{}",
+        controller.last_reason()
+    );
     assert_eq!(
         controller.wait_timeout(cell.now_ns),
         config.stale_timeout(),
@@ -342,20 +355,35 @@ fn stale_inputs_bring_a_controlled_stop() {
         }
     }
     assert_eq!(controller.state(), ControllerState::Holding);
-    assert!(controller.last_reason().starts_with("stale joint states"));
+    assert!(
+        matches!(
+            controller.last_reason(),
+            Reason::Joints(JointsProblem::Stale { .. })
+        ),
+        "{}",
+        controller.last_reason()
+    );
 }
 
-fn retarget(controller: &mut Controller, cell: &Cell, pose: [f64; 6]) -> (u32, String) {
-    let response = controller.handle_request(
-        &OperatorRequest {
-            command: OperatorCommand::Retarget as u32,
-            goal_kind: GoalKind::Pose as u32,
-            goal_pose: pose,
-            ..OperatorRequest::default()
-        },
-        cell.now_ns,
+/// A pose retarget, refused: the refusal, whose text (cut to fit) the operator's answer is.
+fn retarget(controller: &mut Controller, cell: &Cell, pose: [f64; 6]) -> Refusal {
+    let request = OperatorRequest {
+        command: OperatorCommand::Retarget as u32,
+        goal_kind: GoalKind::Pose as u32,
+        goal_pose: pose,
+        ..OperatorRequest::default()
+    };
+    let command = Command::from_request(&request).expect("a retarget");
+    let refusal = controller
+        .command(command, cell.now_ns)
+        .expect_err("refused");
+    let response = controller.handle_request(&request, cell.now_ns);
+    assert_eq!(response.accepted, 0);
+    assert_eq!(
+        response.reason.as_str(),
+        text(format_args!("{refusal}")).as_str()
     );
-    (response.accepted, response.reason.as_str().to_owned())
+    refusal
 }
 
 #[test]
@@ -368,17 +396,29 @@ fn unreachable_and_out_of_view_retargets_are_refused_with_the_reason() {
     let before = *controller.goal();
 
     // 3 m above the object: in view, far beyond the arm's reach.
-    let (accepted, reason) = retarget(&mut controller, &cell, [0.0, 0.0, 300.0, 0.0, 0.0, 0.0]);
-    assert_eq!(accepted, 0);
-    assert!(reason.starts_with("unreachable goal"), "{reason}");
+    let refusal = retarget(&mut controller, &cell, [0.0, 0.0, 300.0, 0.0, 0.0, 0.0]);
+    assert!(
+        matches!(
+            refusal,
+            Refusal::Goal(GoalRefusal::Unreachable(_) | GoalRefusal::JointOutOfRange { .. })
+        ),
+        "{refusal}"
+    );
     // Object 30 cm to the side at 35 cm: outside the image.
-    let (accepted, reason) = retarget(&mut controller, &cell, [30.0, 0.0, 35.0, 0.0, 0.0, 0.0]);
-    assert_eq!(accepted, 0);
-    assert!(reason.starts_with("out of view"), "{reason}");
+    let refusal = retarget(&mut controller, &cell, [30.0, 0.0, 35.0, 0.0, 0.0, 0.0]);
+    assert!(
+        matches!(refusal, Refusal::Goal(GoalRefusal::OutOfView { .. })),
+        "{refusal}"
+    );
     // Behind the camera.
-    let (accepted, reason) = retarget(&mut controller, &cell, [0.0, 0.0, -20.0, 0.0, 0.0, 0.0]);
-    assert_eq!(accepted, 0);
-    assert!(reason.contains("behind the camera"), "{reason}");
+    let refusal = retarget(&mut controller, &cell, [0.0, 0.0, -20.0, 0.0, 0.0, 0.0]);
+    assert!(
+        matches!(
+            refusal,
+            Refusal::Goal(GoalRefusal::BehindCamera { feature: 0 })
+        ),
+        "{refusal}"
+    );
     assert_eq!(
         *controller.goal(),
         before,
@@ -410,7 +450,20 @@ fn unreachable_and_out_of_view_retargets_are_refused_with_the_reason() {
     request.goal_features[2] = [700.0, 10.0];
     let response = controller.handle_request(&request, cell.now_ns);
     assert_eq!(response.accepted, 0);
-    assert!(response.reason.as_str().starts_with("out of view"));
+    let refusal = controller
+        .command(Command::from_request(&request).unwrap(), cell.now_ns)
+        .unwrap_err();
+    assert!(
+        matches!(
+            refusal,
+            Refusal::Goal(GoalRefusal::GoalFeatureOutOfView { feature: 2, .. })
+        ),
+        "{refusal}"
+    );
+    assert_eq!(
+        response.reason.as_str(),
+        text(format_args!("{refusal}")).as_str()
+    );
 
     // Teach: the current view becomes the goal.
     let teach = OperatorRequest {
@@ -440,6 +493,10 @@ fn states_change_only_by_command_or_safety_reason() {
     // No inputs yet: start refused.
     let response = controller.handle_request(&request(OperatorCommand::Start), cell.now_ns);
     assert_eq!(response.accepted, 0);
+    assert_eq!(
+        response.reason.as_str(),
+        Refusal::Joints(JointsProblem::NoJointState).to_string()
+    );
     assert_eq!(response.reason.as_str(), "no joint state received");
     assert_eq!(response.status.state, ControllerState::Idle as u32);
     // Unknown command and law codes.
@@ -448,17 +505,25 @@ fn states_change_only_by_command_or_safety_reason() {
         ..OperatorRequest::default()
     };
     assert_eq!(controller.handle_request(&bad, cell.now_ns).accepted, 0);
+    assert_eq!(
+        Command::from_request(&bad),
+        Err(RequestError::UnknownCommand(99))
+    );
     let bad_law = OperatorRequest {
         command: OperatorCommand::Start as u32,
         law: 7,
         ..OperatorRequest::default()
     };
-    assert!(
+    assert_eq!(
+        Command::from_request(&bad_law),
+        Err(RequestError::UnknownLaw(7))
+    );
+    assert_eq!(
         controller
             .handle_request(&bad_law, cell.now_ns)
             .reason
-            .as_str()
-            .contains("law")
+            .as_str(),
+        "unknown law code 7"
     );
 
     // Idle publishes zero increments on every frame.
@@ -483,13 +548,14 @@ fn states_change_only_by_command_or_safety_reason() {
     assert_eq!(controller.state(), ControllerState::Stopping);
     let response = controller.handle_request(&request(OperatorCommand::Start), cell.now_ns);
     assert_eq!(response.accepted, 0, "no start while stopping");
+    assert_eq!(response.reason.as_str(), Refusal::StillStopping.to_string());
     run_until_rest(
         &mut controller,
         &mut cell,
         &mut previous,
         ControllerState::Idle,
     );
-    assert_eq!(controller.last_reason(), "operator stop");
+    assert_eq!(controller.last_reason(), Reason::OperatorStop);
 
     // Fault (a drive reports a fault): ramps down, start refused until fault-reset.
     controller
@@ -502,20 +568,19 @@ fn states_change_only_by_command_or_safety_reason() {
     let (f, p) = cell.frame();
     let s = controller.step(&f, &p, cell.now_ns).setpoint;
     assert_eq!(controller.state(), ControllerState::Fault);
-    assert!(
-        controller.last_reason().starts_with("drive 3"),
-        "{}",
-        controller.last_reason()
+    assert_eq!(
+        controller.last_reason(),
+        Reason::DriveFault {
+            drive: 3,
+            bits: 0x10
+        }
     );
     assert_within_limits(&config, &previous, &s.increments);
     previous = s.increments;
     cell.apply(&s);
     assert_eq!(
-        controller
-            .command(Command::FaultReset, cell.now_ns)
-            .unwrap_err()
-            .as_str(),
-        "still decelerating; fault-reset when at rest"
+        controller.command(Command::FaultReset, cell.now_ns),
+        Err(Refusal::StillDecelerating)
     );
     run_until_rest(
         &mut controller,
@@ -523,10 +588,12 @@ fn states_change_only_by_command_or_safety_reason() {
         &mut previous,
         ControllerState::Fault,
     );
-    assert!(
-        controller
-            .command(Command::Start(None), cell.now_ns)
-            .is_err()
+    assert_eq!(
+        controller.command(Command::Start(None), cell.now_ns),
+        Err(Refusal::InFault(Reason::DriveFault {
+            drive: 3,
+            bits: 0x10
+        }))
     );
     controller
         .command(Command::FaultReset, cell.now_ns)
@@ -567,12 +634,9 @@ fn a_driver_that_no_longer_follows_the_session_makes_the_controller_hold_until_s
         frames += 1;
         assert!(frames < 500, "not holding: {:?}", controller.state());
     }
-    assert!(
-        controller
-            .last_reason()
-            .starts_with("the joint driver does not follow this session"),
-        "{}",
-        controller.last_reason()
+    assert_eq!(
+        controller.last_reason(),
+        Reason::Session(SessionProblem::NotFollowed)
     );
     // The session is older than the stale time-out: the first such state is enough.
     assert_eq!(servoing_frames, 1);
