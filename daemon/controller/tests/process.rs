@@ -6,31 +6,24 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{Cell, SEED_GOAL, request, shipped_config};
+use vservo_controller::Reason;
 use vservo_messages::{
     CameraVelocity, ControllerState, JointSetpoint, OperatorCommand, OperatorRequest,
     OperatorResponse, Services, monotonic_now_ns, open_node,
 };
+use vservo_test_support::{KillOnDrop, unique_name};
 
 const PATIENCE: Duration = Duration::from_secs(20);
 
-struct Process(Child);
-
-impl Drop for Process {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[test]
 fn the_process_serves_status_and_publishes_set_points_per_frame() {
-    let namespace = format!("ctl-test-{}", std::process::id());
+    let namespace = unique_name("controller", "process");
     let config_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/controller.toml");
-    let mut process = Process(
+    let mut process = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_vservo-controller"))
             .arg("--config")
             .arg(&config_path)
@@ -153,8 +146,14 @@ fn the_process_serves_status_and_publishes_set_points_per_frame() {
     std::thread::sleep(Duration::from_millis(400));
     let status = call(request(OperatorCommand::Status)).status;
     assert_eq!(status.state, ControllerState::Holding as u32);
+    // Only the text crosses the process boundary; the time in it varies.
+    let stale = Reason::StaleInputs {
+        no_frame_for_ms: 0.0,
+    }
+    .to_string();
+    let stale_prefix = stale.trim_end_matches("0.0 ms");
     assert!(
-        status.last_reason.as_str().starts_with("stale inputs"),
+        status.last_reason.as_str().starts_with(stale_prefix),
         "{}",
         status.last_reason.as_str()
     );
@@ -187,17 +186,11 @@ fn the_process_serves_status_and_publishes_set_points_per_frame() {
     }
     let status = call(request(OperatorCommand::Status)).status;
     assert_eq!(status.state, ControllerState::Idle as u32);
-    assert_eq!(status.last_reason.as_str(), "operator stop");
+    assert_eq!(
+        status.last_reason.as_str(),
+        Reason::OperatorStop.to_string()
+    );
 
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(process.0.id() as i32, libc::SIGTERM) };
-    let started = Instant::now();
-    let status = loop {
-        if let Some(status) = process.0.try_wait().unwrap() {
-            break status;
-        }
-        assert!(started.elapsed() < PATIENCE, "no exit after SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let status = process.terminate(PATIENCE).status;
     assert!(status.success(), "{status:?}");
 }
