@@ -257,7 +257,7 @@ fn a_skipped_tick_adds_no_commanded_motion() {
 fn frames_queued_behind_the_set_points_are_predicted_by_publish_time() {
     // 40 cm/s sideways and 0.6 rad/s about the optical axis: ~8 px per frame at 30 cm.
     let screw = Vector6::new(40.0, 0.0, 0.0, 0.0, 0.0, 0.6);
-    let mut bench = Bench::new(&namespace("queued"));
+    let mut bench = Bench::new(&unique_name("tracker", "queued"));
     let mut pose = start_pose();
     for _ in 0..5 {
         bench.publish_frame(&pose);
