@@ -17,8 +17,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_messages::latency::LatencyWindow;
 use vservo_messages::{
-    BusStatistics, FAULT_LATCHED, Inlet, JointSetpoint, JointState, JointStreamState,
-    MessageError, Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
+    BusStatistics, FAULT_LATCHED, Inlet, JointSetpoint, JointState, JointStreamState, MessageError,
+    Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
 };
 
 use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realtime};

@@ -206,6 +206,9 @@ fn joints_candump_log_follows_the_spec() {
         mean * 1e3,
         intervals.last().unwrap() * 1e3
     );
-    assert!(median >= 0.95 * period, "median {median} s, cycle {period} s");
+    assert!(
+        median >= 0.95 * period,
+        "median {median} s, cycle {period} s"
+    );
     assert!(mean >= 0.95 * period, "mean {mean} s, cycle {period} s");
 }
