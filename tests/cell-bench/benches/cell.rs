@@ -46,15 +46,8 @@ const PERIOD_NS: u64 = 10_000_000;
 /// After the window, how long the bench keeps reading so the window's last set points can be
 /// seen applied.
 const GRACE: Duration = Duration::from_millis(300);
-/// SCHED_FIFO priorities of the real-time configuration: the plant and the bus cycle above
-/// the camera, the camera above the consumers.
-const REALTIME_PRIORITIES: [(&str, u32); 5] = [
-    ("sim-cell", 85),
-    ("joints", 80),
-    ("camera", 70),
-    ("controller", 65),
-    ("tracker", 60),
-];
+/// SCHED_FIFO priorities of the real-time configuration: the cell PC's.
+const REALTIME_PRIORITIES: [(&str, u32); 5] = vservo_test_support::realtime::CELL_PC_PRIORITIES;
 
 #[derive(Debug, thiserror::Error)]
 enum BenchError {

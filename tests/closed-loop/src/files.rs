@@ -41,6 +41,20 @@ pub struct CellSetup<'a> {
     pub stall_tolerance: Option<Duration>,
     /// Where the process binaries are; `None`: [`crate::bin_dir`].
     pub bin_dir: Option<&'a Path>,
+    /// Every process at the cell PC's SCHED_FIFO priority
+    /// (`vservo_test_support::realtime::CELL_PC_PRIORITIES`) instead of the shipped normal
+    /// scheduling: the cell as deployed, so that a busy CPU tests vservo and not the normal
+    /// scheduler's fairness towards the load. [`CellSetup::named`] asks for it where this
+    /// process may use SCHED_FIFO, unless `VSERVO_CLOSED_LOOP_REALTIME=0`.
+    pub realtime: bool,
+}
+
+/// Whether [`CellSetup::named`] runs the cell at the cell PC's priorities.
+pub fn realtime_by_default() -> bool {
+    use vservo_test_support::realtime::{CELL_PC_PRIORITIES, sched_fifo_permitted};
+    let highest = CELL_PC_PRIORITIES.iter().map(|(_, p)| *p).max().unwrap_or(1);
+    std::env::var("VSERVO_CLOSED_LOOP_REALTIME").as_deref() != Ok("0")
+        && sched_fifo_permitted(highest)
 }
 
 impl<'a> CellSetup<'a> {
@@ -53,6 +67,7 @@ impl<'a> CellSetup<'a> {
             rate_hz: None,
             stall_tolerance: None,
             bin_dir: None,
+            realtime: realtime_by_default(),
         }
     }
 }
@@ -446,6 +461,9 @@ impl CellFiles {
         write_table(&tracker_path, &tracker)?;
         write_table(&controller_path, &controller)?;
         write_table(&files.vservo_toml, &launcher)?;
+        if setup.realtime {
+            files.set_cell_pc_priorities(&launcher)?;
+        }
 
         files.goal = floats(
             controller
@@ -455,6 +473,40 @@ impl CellFiles {
         )
         .ok_or_else(|| bad(&controller_path, "goal.pose is not 6 numbers"))?;
         Ok(files)
+    }
+
+    /// `[realtime] priority` of every process `vservo up --sim` starts (its `sim_config`, else
+    /// its `config`) at the cell PC's.
+    fn set_cell_pc_priorities(&self, launcher: &toml::Table) -> Result<(), HarnessError> {
+        for process in launcher
+            .get("process")
+            .and_then(|p| p.as_array())
+            .into_iter()
+            .flatten()
+            .filter_map(|p| p.as_table())
+        {
+            let name = process.get("name").and_then(|n| n.as_str()).unwrap_or("");
+            let Some(priority) = vservo_test_support::realtime::cell_pc_priority(name) else {
+                continue;
+            };
+            let Some(config) = process
+                .get("sim_config")
+                .or_else(|| process.get("config"))
+                .and_then(|c| c.as_str())
+            else {
+                continue;
+            };
+            let path = self.dir.join(config);
+            let mut table = read_table(&path)?;
+            set(
+                &mut table,
+                "realtime",
+                "priority",
+                toml::Value::Integer(i64::from(priority)),
+            );
+            write_table(&path, &table)?;
+        }
+        Ok(())
     }
 
     /// The joint driver's configuration, from the copied joints file.
@@ -494,12 +546,17 @@ impl Drop for CellFiles {
 mod tests {
     use super::*;
 
+    fn tracker_priority(files: &CellFiles) -> Option<i64> {
+        read_table(&files.dir.join("tracker.toml")).ok()?["realtime"]["priority"].as_integer()
+    }
+
     #[test]
     fn a_slower_rate_and_a_stall_tolerance_rewrite_every_period_and_time_out_alike() {
         let files = CellFiles::write(&CellSetup {
             bus: CellBus::SocketCan("vcan0"),
             rate_hz: Some(25.0),
             stall_tolerance: Some(Duration::from_secs(1)),
+            realtime: true,
             ..CellSetup::named("files-unit-test")
         })
         .unwrap();
@@ -554,6 +611,13 @@ mod tests {
         );
         let acceleration = &controller["safety"]["max_acceleration"].as_array().unwrap();
         assert_eq!(as_number(&acceleration[0]), Some(6.0 / 16.0));
+        // The cell PC's priorities.
+        assert_eq!(cell["realtime"]["priority"].as_integer(), Some(85));
+        assert_eq!(
+            table("joints-sim.toml")["realtime"]["priority"].as_integer(),
+            Some(80)
+        );
+        assert_eq!(tracker_priority(&files), Some(60));
         // The launcher still reads the rewritten file.
         let launcher = vservo_launcher::LauncherConfig::load(&files.vservo_toml).unwrap();
         assert!(

@@ -365,13 +365,15 @@ fn check_approach(what: &str, targets: &[Vec<f64>], settled: &Settled) -> Approa
     figures
 }
 
-/// The guest's cell: vcan0, the guest rate and stall tolerance, the release binaries.
+/// The guest's cell: vcan0, the guest rate and stall tolerance, the release binaries, normal
+/// scheduling (the guest's rates and time-outs follow its measured speed instead).
 fn guest_setup<'a>(name: &'a str, binaries: &'a Path) -> CellSetup<'a> {
     CellSetup {
         bus: CellBus::SocketCan(BUS_A),
         rate_hz: Some(rate_hz()),
         stall_tolerance: Some(stall_tolerance()),
         bin_dir: Some(binaries),
+        realtime: false,
         ..CellSetup::named(name)
     }
 }
