@@ -6,7 +6,9 @@ use std::time::Duration;
 
 use serde::Deserialize;
 use vservo_camera::{AtEnd, CameraConfig, FileSourceConfig, PixelFormat, ReplayRate};
+use vservo_config::Cell;
 use vservo_runtime::RealtimeConfig;
+use vservo_runtime::config_file::{Overrides, ProcessFile};
 
 use crate::RenderedSource;
 
@@ -21,7 +23,7 @@ pub enum SourceKindConfig {
     Sim,
 }
 
-#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawFile {
     service: RawService,
@@ -76,8 +78,6 @@ fn default_stall_timeout_ms() -> u64 {
 #[serde(deny_unknown_fields)]
 struct RawV4l2 {
     device: PathBuf,
-    width: u32,
-    height: u32,
     frames_per_second: u32,
     #[serde(default = "default_formats")]
     formats: Vec<String>,
@@ -106,8 +106,6 @@ struct RawFileSource {
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawSimSource {
-    /// The scene file (read by the rendered source: camera model, holes, render settings).
-    scene: PathBuf,
     #[serde(default = "default_sim_rate")]
     frames_per_second: u32,
 }
@@ -119,21 +117,21 @@ fn default_sim_rate() -> u32 {
 /// Which frame source, with its settings.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum SourceConfig {
+    /// A V4L2 device, captured at the cell camera's resolution.
     V4l2 {
         device: PathBuf,
         camera: CameraConfig,
     },
     File(FileSourceConfig),
-    /// Rendered frames of the simulated cell (checked on load by the binary's
-    /// [`RenderedSource`]; read again on open).
+    /// Frames rendered from the simulated cell's truth (the scene of [`DriverConfig::cell`],
+    /// checked on load by the binary's [`RenderedSource`]).
     Sim {
-        scene: PathBuf,
         frames_per_second: u32,
     },
 }
 
 /// The checked configuration of the camera process.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub struct DriverConfig {
     pub namespace: String,
     pub node_name: String,
@@ -146,36 +144,46 @@ pub struct DriverConfig {
     pub stall_timeout: Duration,
     pub source: SourceConfig,
     pub realtime: RealtimeConfig,
+    /// The cell description: the camera's resolution, and the scene a rendered source shows.
+    pub cell: Cell,
 }
 
 /// Why a binary without a rendered source refuses `kind = "sim"`.
 const NO_RENDERED_SOURCE: &str = "\"sim\" (frames rendered from the simulated cell's truth) is the source of `vservo-sim-camera`, the simulated cell's camera; this binary has the \"v4l2\" and \"file\" sources";
 
 impl DriverConfig {
-    /// Reads and checks `path`; relative paths inside it are relative to its directory.
-    /// `rendered`: the binary's `sim` source, which checks the `[sim]` scene; without one,
-    /// `kind = "sim"` is an error naming `source.kind`.
+    /// Reads and checks `path` and the cell it names, with `overrides`; relative paths inside
+    /// it are relative to its directory. `rendered`: the binary's `sim` source, which checks
+    /// the cell's scene; without one, `kind = "sim"` is an error naming `source.kind`.
     pub fn load(
         path: impl AsRef<Path>,
+        overrides: &Overrides,
         rendered: Option<&dyn RenderedSource>,
     ) -> Result<Self, ConfigError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text, path, rendered)
+        Self::from_file(ProcessFile::read(path.as_ref(), overrides)?, rendered)
     }
 
     /// Parses `text` as if read from `path` (see [`DriverConfig::load`]).
     pub fn parse(
         text: &str,
         path: &Path,
+        overrides: &Overrides,
         rendered: Option<&dyn RenderedSource>,
     ) -> Result<Self, ConfigError> {
-        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
-        let invalid = |key: &str, problem: String| ConfigError::invalid(path, key, problem);
-        let base = path.parent().unwrap_or(Path::new("."));
+        Self::from_file(ProcessFile::parse(text, path, overrides)?, rendered)
+    }
+
+    fn from_file(
+        file: ProcessFile<RawFile>,
+        rendered: Option<&dyn RenderedSource>,
+    ) -> Result<Self, ConfigError> {
+        let ProcessFile {
+            document,
+            file: raw,
+            cell,
+        } = file;
+        let invalid = |key: &str, problem: String| document.invalid(key, problem);
+        let base = document.path().parent().unwrap_or(Path::new("."));
 
         if let Some(problem) =
             vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
@@ -204,12 +212,6 @@ impl DriverConfig {
                 let v4l2 = raw.v4l2.ok_or_else(|| {
                     invalid("v4l2", "source.kind = \"v4l2\" needs a [v4l2] table".into())
                 })?;
-                if v4l2.width == 0 || v4l2.height == 0 {
-                    return Err(invalid(
-                        "v4l2.width",
-                        "width and height must be positive".into(),
-                    ));
-                }
                 if v4l2.frames_per_second == 0 {
                     return Err(invalid(
                         "v4l2.frames_per_second",
@@ -238,8 +240,8 @@ impl DriverConfig {
                 SourceConfig::V4l2 {
                     device: v4l2.device,
                     camera: CameraConfig {
-                        width: v4l2.width,
-                        height: v4l2.height,
+                        width: cell.camera.intrinsics.resolution[0],
+                        height: cell.camera.intrinsics.resolution[1],
                         frame_interval: (1, v4l2.frames_per_second),
                         formats,
                         buffers: v4l2.buffers,
@@ -283,12 +285,8 @@ impl DriverConfig {
                         "must be at least 1".into(),
                     ));
                 }
-                let scene = base.join(sim.scene);
-                rendered
-                    .check_scene(&scene)
-                    .map_err(|problem| invalid("sim.scene", problem))?;
+                rendered.check_scene(&cell)?;
                 SourceConfig::Sim {
-                    scene,
                     frames_per_second: sim.frames_per_second,
                 }
             }
@@ -307,6 +305,7 @@ impl DriverConfig {
             stall_timeout: Duration::from_millis(raw.source.stall_timeout_ms),
             source,
             realtime: raw.realtime,
+            cell,
         })
     }
 }
@@ -314,6 +313,18 @@ impl DriverConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn config_dir() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config")
+    }
+
+    /// The shipped simulated cell.
+    fn with_cell() -> Overrides {
+        Overrides {
+            cell: Some(config_dir().join("cells/sim-a465.toml")),
+            set: Vec::new(),
+        }
+    }
 
     const FILE_CONFIG: &str = r#"
 [service]
@@ -331,8 +342,13 @@ frames_per_second = 100
 
     #[test]
     fn a_file_source_config_resolves_the_directory_next_to_the_file() {
-        let config =
-            DriverConfig::parse(FILE_CONFIG, Path::new("/etc/vservo/camera.toml"), None).unwrap();
+        let config = DriverConfig::parse(
+            FILE_CONFIG,
+            Path::new("/etc/vservo/camera.toml"),
+            &with_cell(),
+            None,
+        )
+        .unwrap();
         assert_eq!(config.namespace, "test");
         assert_eq!(config.stall_timeout, Duration::from_millis(50));
         assert_eq!(
@@ -347,7 +363,7 @@ frames_per_second = 100
     }
 
     fn error_of(text: &str) -> String {
-        DriverConfig::parse(text, Path::new("cam.toml"), None)
+        DriverConfig::parse(text, Path::new("cam.toml"), &with_cell(), None)
             .unwrap_err()
             .to_string()
     }
@@ -378,27 +394,30 @@ frames_per_second = 100
 
     #[test]
     fn the_shipped_config_is_valid() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/camera.toml");
-        let config = DriverConfig::load(&path, None).unwrap();
+        let path = config_dir().join("camera.toml");
+        let config = DriverConfig::load(&path, &Overrides::default(), None).unwrap();
         assert_eq!(config.namespace, vservo_messages::DEFAULT_NAMESPACE);
-        assert!(matches!(config.source, SourceConfig::V4l2 { .. }));
+        // Captured at the cell camera's resolution.
+        let SourceConfig::V4l2 { camera, .. } = config.source else {
+            panic!("not v4l2");
+        };
+        assert_eq!([camera.width, camera.height], [640, 480]);
     }
 
-    /// A stand-in for the simulator's source: a scene is valid when its file exists.
+    /// A stand-in for the simulator's source: a scene is valid when the cell is simulated.
     struct Existing;
 
     impl RenderedSource for Existing {
-        fn check_scene(&self, scene: &Path) -> Result<(), String> {
-            if scene.is_file() {
-                Ok(())
-            } else {
-                Err(format!("cannot read {}", scene.display()))
+        fn check_scene(&self, cell: &Cell) -> Result<(), ConfigError> {
+            match cell.sim {
+                Some(_) => Ok(()),
+                None => Err(cell.invalid("sim", "not a simulated cell")),
             }
         }
 
         fn open(
             &self,
-            _: &Path,
+            _: &Cell,
             _: u32,
             _: &vservo_messages::Services<'_>,
             _: Duration,
@@ -409,37 +428,41 @@ frames_per_second = 100
 
     #[test]
     fn a_sim_source_config_is_checked_by_the_binary_s_rendered_source() {
-        let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
-        let text = "[service]\n[source]\nkind = \"sim\"\n[sim]\nscene = \"sim-scene.toml\"\n";
-        let path = config_dir.join("camera.toml");
-        let config = DriverConfig::parse(text, &path, Some(&Existing)).unwrap();
+        let text = "[service]\n[source]\nkind = \"sim\"\n[sim]\n";
+        let path = config_dir().join("camera.toml");
+        let config = DriverConfig::parse(text, &path, &with_cell(), Some(&Existing)).unwrap();
         assert_eq!(
             config.source,
             SourceConfig::Sim {
-                scene: config_dir.join("sim-scene.toml"),
                 frames_per_second: 100,
             }
         );
-        let error_with = |text: &str| {
-            DriverConfig::parse(text, Path::new("cam.toml"), Some(&Existing))
+        let error_with = |text: &str, overrides: &Overrides| {
+            DriverConfig::parse(text, Path::new("cam.toml"), overrides, Some(&Existing))
                 .unwrap_err()
                 .to_string()
         };
-        let error = error_with(&text.replace("sim-scene.toml", "missing-scene.toml"));
+        let real = Overrides {
+            cell: Some(config_dir().join("cells/crs-a465.toml")),
+            set: Vec::new(),
+        };
+        let error = error_with(text, &real);
         assert!(
-            error.contains("sim.scene") && error.contains("missing-scene.toml"),
+            error.contains("crs-a465.toml") && error.contains("`sim`"),
             "{error}"
         );
-        let error = error_with(&format!("{text}frames_per_second = 0\n"));
+        let error = error_with(&format!("{text}frames_per_second = 0\n"), &with_cell());
         assert!(error.contains("sim.frames_per_second"), "{error}");
-        let error = error_with("[service]\n[source]\nkind = \"sim\"\n");
+        let error = error_with("[service]\n[source]\nkind = \"sim\"\n", &with_cell());
         assert!(error.contains("`sim`"), "{error}");
     }
 
     #[test]
     fn without_a_rendered_source_sim_is_refused_naming_the_binary_that_has_it() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/camera-sim.toml");
-        let error = DriverConfig::load(&path, None).unwrap_err().to_string();
+        let path = config_dir().join("camera-sim.toml");
+        let error = DriverConfig::load(&path, &Overrides::default(), None)
+            .unwrap_err()
+            .to_string();
         assert!(
             error.contains("camera-sim.toml")
                 && error.contains("source.kind")
@@ -456,8 +479,6 @@ frames_per_second = 100
 kind = "v4l2"
 [v4l2]
 device = "/dev/video0"
-width = 640
-height = 480
 frames_per_second = 25
 formats = ["MJPG"]
 "#;
@@ -469,6 +490,7 @@ formats = ["MJPG"]
         let config = DriverConfig::parse(
             &text.replace("[\"MJPG\"]", "[\"YUYV\"]"),
             Path::new("c.toml"),
+            &with_cell(),
             None,
         )
         .unwrap();

@@ -116,6 +116,7 @@ impl Shown {
 /// none. Any [`FrameSource`] can be handed to [`publish_frames`].
 pub fn open_source(
     config: &SourceConfig,
+    cell: &vservo_config::Cell,
     services: &Services<'_>,
     stall_timeout: Duration,
     rendered: Option<&dyn RenderedSource>,
@@ -126,14 +127,11 @@ pub fn open_source(
             SourceKind::V4l2,
         ),
         SourceConfig::File(file) => (Box::new(FileSource::open(file.clone())?), SourceKind::File),
-        SourceConfig::Sim {
-            scene,
-            frames_per_second,
-        } => {
+        SourceConfig::Sim { frames_per_second } => {
             let rendered = rendered.ok_or(DriverError::NoRenderedSource)?;
             (
                 rendered
-                    .open(scene, *frames_per_second, services, stall_timeout)
+                    .open(cell, *frames_per_second, services, stall_timeout)
                     .map_err(DriverError::Sim)?,
                 SourceKind::Sim,
             )
@@ -339,8 +337,13 @@ pub fn run(
     }
     let services = Services::new(&node, &config.namespace);
     let frames = services.frames()?;
-    let (mut source, source_kind) =
-        open_source(&config.source, &services, config.stall_timeout, rendered)?;
+    let (mut source, source_kind) = open_source(
+        &config.source,
+        &config.cell,
+        &services,
+        config.stall_timeout,
+        rendered,
+    )?;
     let format = source.format();
     let (num, den) = format.frame_interval;
     if num > 0 && Duration::from_secs_f64(f64::from(num) / f64::from(den)) >= config.stall_timeout {
@@ -359,13 +362,9 @@ pub fn run(
             "replaying a recorded sequence"
         );
     }
-    if let SourceConfig::Sim {
-        scene,
-        frames_per_second,
-    } = &config.source
-    {
+    if let SourceConfig::Sim { frames_per_second } = &config.source {
         tracing::info!(
-            scene = %scene.display(),
+            cell = %config.cell.path().display(),
             frames_per_second,
             truth = %services.full_name(vservo_messages::names::SIM_TRUTH),
             "rendering the simulated cell's truth"

@@ -19,14 +19,16 @@ pub use driver::{
     DriverError, DriverStats, PublishSettings, Shown, open_source, publish_frames, run,
 };
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::Parser;
 use vservo_camera::FrameSource;
 use vservo_messages::{Services, Shutdown};
-use vservo_runtime::shell::{error_chain, exit_report, init_logging, namespace_override};
+use vservo_runtime::shell::{
+    ConfigOptions, error_chain, exit_report, init_logging, namespace_override,
+};
 
 /// Why a plugged-in source could not start (its own error, with its causes).
 pub type SourceError = Box<dyn std::error::Error + Send + Sync>;
@@ -34,15 +36,15 @@ pub type SourceError = Box<dyn std::error::Error + Send + Sync>;
 /// The `sim` frame source (`[source] kind = "sim"`, the `[sim]` table: docs/camera.md),
 /// supplied by the binary that has one (`vservo-sim-camera`).
 pub trait RenderedSource {
-    /// Checks the `[sim]` scene file when the configuration is loaded (the problem is
-    /// reported as `sim.scene` of the configuration file).
-    fn check_scene(&self, scene: &Path) -> Result<(), String>;
+    /// Checks the cell's scene (camera, holes, `[sim.render]`) when the configuration is
+    /// loaded (the problem is reported against the cell's `sim`).
+    fn check_scene(&self, cell: &vservo_config::Cell) -> Result<(), ConfigError>;
 
     /// Opens the source on `services`' namespace: `frames_per_second` on its own timer, a
     /// truth older than `stall_timeout` not rendered.
     fn open(
         &self,
-        scene: &Path,
+        cell: &vservo_config::Cell,
         frames_per_second: u32,
         services: &Services<'_>,
         stall_timeout: Duration,
@@ -61,6 +63,8 @@ struct Args {
     /// Overrides the file's `service.namespace` (tests run instances side by side).
     #[arg(long)]
     namespace: Option<String>,
+    #[command(flatten)]
+    options: ConfigOptions,
 }
 
 /// Loads the configuration (with the namespace override), then runs until SIGTERM/SIGINT.
@@ -68,8 +72,8 @@ fn start(
     args: &Args,
     rendered: Option<&dyn RenderedSource>,
 ) -> Result<impl std::fmt::Display, String> {
-    let mut config =
-        DriverConfig::load(&args.config, rendered).map_err(|error| error_chain(&error))?;
+    let mut config = DriverConfig::load(&args.config, &args.options.overrides(), rendered)
+        .map_err(|error| error_chain(&error))?;
     if let Some(namespace) = &args.namespace {
         config.namespace = namespace_override(namespace)?;
     }
@@ -78,7 +82,7 @@ fn start(
     run(&config, &shutdown, rendered).map_err(|error| error_chain(&error))
 }
 
-/// The whole binary: `NAME --config FILE [--namespace NS]`, publishing frames until the
+/// The whole binary: `NAME --config FILE [--namespace NS] [--cell FILE] [--set KEY=VALUE]...`, publishing frames until the
 /// source ends or SIGTERM/SIGINT, then its counters on stdout (or one line on stderr and a
 /// non-zero exit). `name` prefixes that line; `rendered` is the `sim` source, if the binary
 /// has one.

@@ -65,10 +65,13 @@ fn record(directory: &Path, frames: &[(u64, u64)]) {
 
 fn config(scratch: &Scratch, namespace: &str, file_table: &str, stall_ms: u64) -> PathBuf {
     let path = scratch.0.join("camera.toml");
+    let cell = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/crs-a465.toml");
     std::fs::write(
         &path,
         format!(
             r#"
+cell = {cell:?}
+
 [service]
 namespace = "{namespace}"
 source_id = 7

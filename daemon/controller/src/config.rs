@@ -1,21 +1,23 @@
-//! `config/controller.toml`: the service names, the loop period, the robot file and hand-eye
-//! transform, the camera and object model, the law with its gains, the initial goal, and the
-//! safety limits and time-outs. Every error names the file and the key.
+//! `config/controller.toml`: the service names, the loop period, the law with its gains, the
+//! initial goal, and the safety limits and time-outs; and the cell description it names, for
+//! the robot, the hand-eye transform, the camera and the object model. Every error names the
+//! file, the line and the key.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use nalgebra::{Isometry3, Point3, Vector6};
 use serde::Deserialize;
 use vservo_math::MAX_FEATURES;
-use vservo_math::camera::{Camera, Distortion, Intrinsics};
+use vservo_math::camera::Camera;
 use vservo_math::hvs::HvsConfig;
 use vservo_math::ibvs::IbvsConfig;
 use vservo_math::pbvs::PbvsConfig;
 use vservo_math::pose::isometry_from_pose_vector;
-use vservo_math::robot::{JointVector, PoseConfig, RobotConfig, RobotModel, SerialArm};
+use vservo_math::robot::{JointVector, SerialArm};
 use vservo_math::servo::{LawKind, LawSettings};
 use vservo_runtime::RealtimeConfig;
+use vservo_runtime::config_file::{Overrides, ProcessFile};
 
 /// Errors name the file and the key (shared by every process's configuration).
 pub use vservo_runtime::ConfigFileError as ConfigError;
@@ -27,9 +29,6 @@ struct RawFile {
     service: RawService,
     #[serde(rename = "loop")]
     loop_: RawLoop,
-    robot: RawRobot,
-    camera: RawCamera,
-    object: RawObject,
     #[serde(default)]
     law: RawLaw,
     goal: RawGoal,
@@ -67,34 +66,6 @@ struct RawLoop {
 
 fn default_stale_periods() -> u32 {
     5
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRobot {
-    /// The robot file, relative to this file.
-    file: PathBuf,
-    /// `T_EC`: the camera in the end-effector (flange) frame.
-    #[serde(default)]
-    hand_eye: PoseConfig,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawCamera {
-    focal_length: f64,
-    pixel_pitch: [f64; 2],
-    resolution: [u32; 2],
-    principal_point: [f64; 2],
-    #[serde(default)]
-    distortion: [f64; 4],
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawObject {
-    /// The feature points (hole centres) in the object frame, cm, in the tracker's order.
-    points: Vec<[f64; 3]>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -227,14 +198,14 @@ pub struct ControllerConfig {
 }
 
 impl ControllerConfig {
-    /// Reads and checks `path` (and the robot file it names).
-    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text, path)
+    /// Reads and checks `path` and the cell it names, with `overrides`.
+    pub fn load(path: impl AsRef<Path>, overrides: &Overrides) -> Result<Self, ConfigError> {
+        Self::from_file(ProcessFile::read(path.as_ref(), overrides)?)
+    }
+
+    /// Parses `text` as if read from `path` (which anchors the cell's path).
+    pub fn parse(text: &str, path: &Path, overrides: &Overrides) -> Result<Self, ConfigError> {
+        Self::from_file(ProcessFile::parse(text, path, overrides)?)
     }
 
     /// The object model's points.
@@ -247,10 +218,13 @@ impl ControllerConfig {
         Duration::from_secs_f64(self.period_s * f64::from(self.stale_periods))
     }
 
-    /// Parses `text` as if read from `path`; the robot file is read relative to `path`.
-    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
-        let invalid = |key: &str, problem: String| ConfigError::invalid(path, key, problem);
+    fn from_file(file: ProcessFile<RawFile>) -> Result<Self, ConfigError> {
+        let ProcessFile {
+            document,
+            file: raw,
+            cell,
+        } = file;
+        let invalid = |key: &str, problem: String| document.invalid(key, problem);
         let positive = |key: &str, value: f64| {
             if value.is_finite() && value > 0.0 {
                 Ok(())
@@ -271,68 +245,21 @@ impl ControllerConfig {
             return Err(invalid("loop.stale_periods", "must be at least 2".into()));
         }
 
-        let robot_path = path
-            .parent()
-            .unwrap_or_else(|| Path::new("."))
-            .join(&raw.robot.file);
-        let robot_config: RobotConfig = vservo_runtime::read_toml(&robot_path)?;
-        let robot = robot_config.validate().map_err(|e| {
-            ConfigError::invalid(&robot_path, e.path.clone(), e.problem.to_string())
-        })?;
-        let arm = match robot.model {
-            RobotModel::Arm(arm) => arm,
-            RobotModel::Free => {
-                return Err(invalid(
-                    "robot.file",
-                    "the controller drives an arm; a \"free\" robot has no joints".into(),
-                ));
-            }
-        };
-        let hand_eye = &raw.robot.hand_eye;
-        if !(hand_eye.position.iter().chain(&hand_eye.rpy)).all(|v| v.is_finite()) {
-            return Err(invalid("robot.hand_eye", "must be finite".into()));
-        }
-
-        let c = &raw.camera;
-        positive("camera.focal_length", c.focal_length)?;
-        positive("camera.pixel_pitch", c.pixel_pitch[0].min(c.pixel_pitch[1]))?;
-        if c.resolution.contains(&0) {
-            return Err(invalid("camera.resolution", "must be positive".into()));
-        }
-        if !c
-            .distortion
-            .iter()
-            .chain(&c.principal_point)
-            .all(|v| v.is_finite())
-        {
-            return Err(invalid("camera.distortion", "must be finite".into()));
-        }
-        let camera = Camera::new(
-            Intrinsics {
-                focal_length: c.focal_length,
-                pixel_pitch: c.pixel_pitch,
-                resolution: c.resolution,
-                principal_point: c.principal_point,
-            },
-            Distortion::from_array(c.distortion),
-        );
-
-        let points = &raw.object.points;
-        if !(4..=MAX_FEATURES).contains(&points.len()) {
-            return Err(invalid(
-                "object.points",
+        let arm = *cell.arm();
+        let camera = cell.camera;
+        let points: Vec<Point3<f64>> = cell.holes.iter().map(|hole| hole.centre).collect();
+        if points.len() < 4 {
+            return Err(cell.invalid(
+                "object.holes",
                 format!(
-                    "the model needs 4 to {MAX_FEATURES} points, got {}",
+                    "the controller's pose needs at least 4 holes, got {}",
                     points.len()
                 ),
             ));
         }
-        if !points.iter().flatten().all(|v| v.is_finite()) {
-            return Err(invalid("object.points", "must be finite".into()));
-        }
         let mut model = [Point3::origin(); MAX_FEATURES];
-        for (slot, p) in model.iter_mut().zip(points) {
-            *slot = Point3::from(*p);
+        for (slot, p) in model.iter_mut().zip(&points) {
+            *slot = *p;
         }
 
         let law = &raw.law;
@@ -427,9 +354,9 @@ impl ControllerConfig {
             node_name: raw.service.node_name,
             period_s: raw.loop_.period_s,
             stale_periods: raw.loop_.stale_periods,
-            robot_name: robot.name,
+            robot_name: cell.robot.name.clone(),
             arm,
-            hand_eye: raw.robot.hand_eye.to_isometry(),
+            hand_eye: cell.hand_eye,
             camera,
             model,
             model_len: points.len(),
@@ -453,7 +380,7 @@ impl ControllerConfig {
 mod tests {
     use super::*;
 
-    fn shipped_path() -> PathBuf {
+    fn shipped_path() -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/controller.toml")
     }
 
@@ -461,14 +388,18 @@ mod tests {
         let path = shipped_path();
         let text = std::fs::read_to_string(&path).unwrap();
         assert!(text.contains(replace), "{replace}");
-        ControllerConfig::parse(&text.replacen(replace, with, 1), &path)
-            .unwrap_err()
-            .to_string()
+        ControllerConfig::parse(
+            &text.replacen(replace, with, 1),
+            &path,
+            &Overrides::default(),
+        )
+        .unwrap_err()
+        .to_string()
     }
 
     #[test]
     fn the_shipped_config_is_valid() {
-        let config = ControllerConfig::load(shipped_path()).unwrap();
+        let config = ControllerConfig::load(shipped_path(), &Overrides::default()).unwrap();
         assert_eq!(config.namespace, vservo_messages::DEFAULT_NAMESPACE);
         assert_eq!(config.arm.dof(), 6);
         assert_eq!(config.model_len, 5);
@@ -508,11 +439,6 @@ mod tests {
                 "view_margin_px = -1.0",
                 "retarget.view_margin_px",
             ),
-            (
-                "focal_length = 0.4",
-                "focal_length = -0.4",
-                "camera.focal_length",
-            ),
         ] {
             let error = error_of(replace, with);
             assert!(
@@ -522,9 +448,20 @@ mod tests {
         }
         let error = error_of("min_features = 4", "min_feature = 4");
         assert!(error.contains("min_feature"), "{error}");
-        let error = error_of("crs-a465.toml", "nonexistent.toml");
+        let error = error_of("cells/crs-a465.toml", "cells/nonexistent.toml");
         assert!(error.contains("nonexistent.toml"), "{error}");
-        let error = error_of("robots/crs-a465.toml", "robots/free.toml");
-        assert!(error.contains("robot.file"), "{error}");
+        // The cell's values are checked where they are written.
+        let overrides = Overrides {
+            cell: None,
+            set: vec!["cell.camera.focal_length=-0.4".parse().unwrap()],
+        };
+        let error = ControllerConfig::load(shipped_path(), &overrides)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.contains("cell.camera.focal_length=-0.4")
+                && error.contains("camera.focal_length"),
+            "{error}"
+        );
     }
 }

@@ -64,10 +64,11 @@ pub enum DemoError {
     },
     #[error("`{command}` failed ({status})")]
     Build { command: String, status: String },
-    #[error("{config:?} lists no `vservo-sim-cell` process: the demo needs the simulated cell")]
+    #[error(
+        "{config:?} names no simulated cell (`sim_cell`, a cell with a [sim] table): the demo needs it"
+    )]
     NoSimulatedCell { config: PathBuf },
-    #[error("cannot copy the configuration {path:?}: {reason}")]
-    ConfigCopy { path: PathBuf, reason: String },
+
     #[error("{path:?}")]
     Io {
         path: PathBuf,
@@ -322,15 +323,15 @@ impl Demo {
     /// Starts the stack with the cell's copies in `<out>/run-config/<tag>` and waits until
     /// the tracker tracks.
     fn bring_up(&mut self, tag: &str, velocity: Option<[f64; 3]>) -> Result<Running, DemoError> {
-        let mut config = self.config.clone();
         let dir = self.options.out.join("run-config").join(tag);
-        configs::prepare(&mut config, &dir, &self.namespace, velocity)?;
+        let set = configs::overrides(&self.config, &dir, &self.namespace, velocity)?;
         let plan = Plan::new(
-            &config,
+            &self.config,
             &UpOptions {
                 sim: true,
                 namespace: Some(self.namespace.clone()),
                 bin_dir: None,
+                set,
             },
         )?;
         let what = match velocity {

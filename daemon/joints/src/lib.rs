@@ -8,7 +8,9 @@
 //! [`driver`], and the process ([`process`], [`process_config`]). See docs/joints.md.
 
 pub mod clock;
-pub mod config;
+/// The joint interface's configuration: the cell description's `[drives]` with the robot's
+/// limits (`vservo_config::drives`).
+pub use vservo_config::drives as config;
 pub mod driver;
 pub mod master;
 pub mod motion;
@@ -16,4 +18,4 @@ pub mod process;
 pub mod process_config;
 
 /// Joints per arm (the A465 has six).
-pub const MAX_JOINTS: usize = 6;
+pub use vservo_config::drives::MAX_JOINTS;

@@ -9,7 +9,6 @@
 //! the joints come to a controlled stop first.
 //! The configuration is [`ProcessConfig`] (`config/joints.toml`).
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use std::sync::Arc;
@@ -25,7 +24,7 @@ use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realti
 
 use crate::MAX_JOINTS;
 use crate::clock::MonotonicClock;
-use crate::config::{ConfigError, JointsConfig};
+use crate::config::JointsConfig;
 use crate::driver::{JointDriver, JointStates, SetPoint, StreamState, Submitted};
 use crate::master::{BringUpError, Master};
 pub use crate::process_config::ProcessConfig;
@@ -33,12 +32,9 @@ pub use crate::process_config::ProcessConfig;
 /// Why the process cannot run.
 #[derive(Debug, thiserror::Error)]
 pub enum ProcessError {
-    /// The process file (`config/joints.toml`).
+    /// The process file (`config/joints.toml`) or the cell it names.
     #[error(transparent)]
     ConfigFile(#[from] ConfigFileError),
-    /// The joints file it names.
-    #[error("{path}: {source}")]
-    Config { path: PathBuf, source: ConfigError },
     #[error("--namespace {namespace:?}: {problem}")]
     Namespace { namespace: String, problem: String },
     #[error("CAN interface {interface:?}: {source}")]
@@ -430,7 +426,7 @@ mod tests {
     #[test]
     fn a_missing_process_file_is_named_in_the_error() {
         let path = std::path::Path::new("/nonexistent/joints.toml");
-        let error = ProcessConfig::load(path).unwrap_err();
+        let error = ProcessConfig::load(path, &Default::default()).unwrap_err();
         assert!(error.to_string().contains("/nonexistent/joints.toml"));
     }
 }

@@ -1,13 +1,13 @@
 //! The process configuration of `vservo-joints` (`config/joints.toml`): the service
-//! namespace, the bus interface, which joints file to drive, and the real-time options.
-//! The joints file (`config/joints/*.toml`: cycle, time-outs, stream supervision, per-joint
-//! limits) describes the robot and is shared with the simulated drives; this file describes
-//! one running instance.
+//! namespace and the real-time options, and the cell description it names — the bus
+//! interface and the joint interface (`[drives]` with the robot's limits), shared with the
+//! simulated drives. This file describes one running instance; the cell, the hardware.
 
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use vservo_runtime::{ConfigFileError, RealtimeConfig};
+use vservo_runtime::RealtimeConfig;
+use vservo_runtime::config_file::{Overrides, ProcessFile};
 
 use crate::config::JointsConfig;
 use crate::process::ProcessError;
@@ -15,11 +15,8 @@ use crate::process::ProcessError;
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawFile {
-    /// The joints file, relative to this file.
-    joints: PathBuf,
     #[serde(default)]
     service: RawService,
-    bus: RawBus,
     #[serde(default)]
     realtime: RealtimeConfig,
 }
@@ -40,22 +37,16 @@ impl Default for RawService {
     }
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawBus {
-    interface: String,
-}
-
 /// The checked configuration of one joint-driver process.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ProcessConfig {
     /// iceoryx2 service namespace (see docs/messages.md).
     pub namespace: String,
     pub node_name: String,
-    /// `can0` / `vcan0` (SocketCAN) or `user:<name>` (the shared-memory bus).
+    /// `can0` / `vcan0` (SocketCAN) or `user:<name>` (the shared-memory bus): the cell's.
     pub interface: String,
-    /// The joints file, resolved against the process file's directory.
-    pub joints_path: PathBuf,
+    /// The cell description the joints come from.
+    pub cell_path: PathBuf,
     pub joints: JointsConfig,
     pub realtime: RealtimeConfig,
 }
@@ -65,48 +56,37 @@ fn check_namespace(namespace: &str) -> Result<(), String> {
 }
 
 impl ProcessConfig {
-    /// Reads and checks `path` and the joints file it names.
-    pub fn load(path: &Path) -> Result<Self, ProcessError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text, path)
+    /// Reads and checks `path` and the cell it names, with `overrides`.
+    pub fn load(path: &Path, overrides: &Overrides) -> Result<Self, ProcessError> {
+        Self::from_file(ProcessFile::read(path, overrides)?)
     }
 
-    /// Parses `text` as if read from `path` (which also anchors the joints file's path).
-    pub fn parse(text: &str, path: &Path) -> Result<Self, ProcessError> {
-        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
-        let invalid = |key: &str, problem: String| ConfigFileError::invalid(path, key, problem);
+    /// Parses `text` as if read from `path` (which also anchors the cell's path).
+    pub fn parse(text: &str, path: &Path, overrides: &Overrides) -> Result<Self, ProcessError> {
+        Self::from_file(ProcessFile::parse(text, path, overrides)?)
+    }
+
+    fn from_file(file: ProcessFile<RawFile>) -> Result<Self, ProcessError> {
+        let ProcessFile {
+            document,
+            file: raw,
+            cell,
+        } = file;
+        let invalid = |key: &str, problem: String| document.invalid(key, problem);
         check_namespace(&raw.service.namespace)
             .map_err(|problem| invalid("service.namespace", problem))?;
         if raw.service.node_name.is_empty() {
             return Err(invalid("service.node_name", "must not be empty".into()).into());
         }
-        if raw.bus.interface.is_empty() {
-            return Err(invalid(
-                "bus.interface",
-                "must name a SocketCAN interface (can0) or a user-space bus (user:<name>)".into(),
-            )
-            .into());
-        }
         raw.realtime
             .check()
             .map_err(|(key, problem)| invalid(key, problem))?;
-        let joints_path = path
-            .parent()
-            .unwrap_or_else(|| Path::new(""))
-            .join(&raw.joints);
-        let joints = JointsConfig::load(&joints_path).map_err(|source| ProcessError::Config {
-            path: joints_path.clone(),
-            source,
-        })?;
         Ok(Self {
             namespace: raw.service.namespace,
             node_name: raw.service.node_name,
-            interface: raw.bus.interface,
-            joints_path,
-            joints,
+            interface: cell.interface.clone(),
+            cell_path: cell.path().to_owned(),
+            joints: cell.joints,
             realtime: raw.realtime,
         })
     }
@@ -130,46 +110,66 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config")
     }
 
+    fn a255() -> Overrides {
+        Overrides {
+            cell: Some(config_dir().join("cells/crs-a255.toml")),
+            set: Vec::new(),
+        }
+    }
+
     #[test]
-    fn the_shipped_file_loads_with_its_joints_file_relative_to_it() {
-        let config = ProcessConfig::load(&config_dir().join("joints.toml")).unwrap();
+    fn the_shipped_file_loads_its_cell_relative_to_it() {
+        let config =
+            ProcessConfig::load(&config_dir().join("joints.toml"), &Overrides::default()).unwrap();
         assert_eq!(config.interface, "can0");
         assert_eq!(config.namespace, "vservo");
         assert_eq!(config.joints.joints.len(), 6);
-        assert!(config.joints_path.ends_with("joints/crs-a465.toml"));
+        assert!(config.cell_path.ends_with("cells/crs-a465.toml"));
     }
 
-    fn error_of(text: &str) -> String {
+    fn error_of(text: &str, overrides: &Overrides) -> String {
         let path = config_dir().join("test-joints.toml");
-        vservo_runtime::shell::error_chain(&ProcessConfig::parse(text, &path).unwrap_err())
+        vservo_runtime::shell::error_chain(
+            &ProcessConfig::parse(text, &path, overrides).unwrap_err(),
+        )
     }
 
     #[test]
     fn errors_name_the_file_and_the_key() {
-        let base = "joints = \"joints/crs-a255.toml\"\n[bus]\ninterface = \"user:cell\"\n";
+        let base = "[service]\nnode_name = \"joints\"\n";
         let path = config_dir().join("test-joints.toml");
-        let config = ProcessConfig::parse(base, &path).unwrap();
+        let mut overrides = a255();
+        overrides
+            .set
+            .push("cell.bus.interface=user:cell".parse().unwrap());
+        let config = ProcessConfig::parse(base, &path, &overrides).unwrap();
         assert_eq!(config.interface, "user:cell");
         assert_eq!(config.joints.joints.len(), 5);
 
-        let error = error_of(&format!("{base}[service]\nnamespace = \"a b\"\n"));
+        let error = error_of(&format!("{base}namespace = \"a b\"\n"), &a255());
         assert!(
             error.contains("test-joints.toml") && error.contains("service.namespace"),
             "{error}"
         );
-        let error = error_of(&format!("{base}[realtime]\npriority = 120\n"));
+        let error = error_of(&format!("{base}[realtime]\npriority = 120\n"), &a255());
         assert!(error.contains("realtime.priority"), "{error}");
-        let error = error_of("joints = \"joints/crs-a255.toml\"\n[bus]\ninterface = \"\"\n");
+        let mut empty = a255();
+        empty.set.push("cell.bus.interface=\"\"".parse().unwrap());
+        let error = error_of(base, &empty);
         assert!(error.contains("bus.interface"), "{error}");
-        let error = error_of(&format!("{base}[bus]\nbitrate = 1\n"));
-        assert!(error.contains("test-joints.toml"), "{error}");
-        let error = error_of("joints = \"joints/missing.toml\"\n[bus]\ninterface = \"can0\"\n");
-        assert!(error.contains("joints/missing.toml"), "{error}");
+        let error = error_of(&format!("{base}[bus]\nbitrate = 1\n"), &a255());
+        assert!(
+            error.contains("test-joints.toml") && error.contains("line 3"),
+            "{error}"
+        );
+        let error = error_of("cell = \"cells/missing.toml\"\n", &Overrides::default());
+        assert!(error.contains("cells/missing.toml"), "{error}");
     }
 
     #[test]
     fn the_namespace_override_is_checked() {
-        let mut config = ProcessConfig::load(&config_dir().join("joints.toml")).unwrap();
+        let mut config =
+            ProcessConfig::load(&config_dir().join("joints.toml"), &Overrides::default()).unwrap();
         config.override_namespace("test-7").unwrap();
         assert_eq!(config.namespace, "test-7");
         assert!(matches!(

@@ -34,8 +34,8 @@ const INCREMENT_RAD: f64 = 0.002;
 const PATIENCE: Duration = Duration::from_secs(30);
 
 fn config() -> JointsConfig {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/joints/crs-a255.toml");
-    let mut config = JointsConfig::load(&path).unwrap();
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/crs-a255.toml");
+    let mut config = vservo_config::Cell::load(&path, &[]).unwrap().joints;
     // Wall-time limits that survive a loaded two-core machine.
     config.timeouts.tpdo_window_ms = 200;
     config.timeouts.sdo_ms = 500;

@@ -29,34 +29,22 @@ const INCREMENT_RAD: f64 = 0.0025;
 const STALE_CYCLES: u64 = 30;
 const JOINTS: usize = 5;
 
-/// crs-a255.toml with time-outs that survive a loaded two-core machine, and the process file
-/// naming it (relative path) on the user-space bus `bus`.
+/// The shipped A255 cell on the user-space bus `bus` with time-outs that survive a loaded
+/// two-core machine (a file `based_on` the shipped one: no copy), and the process file naming
+/// it (relative path).
 fn write_config(directory: &Path, bus: &str) -> PathBuf {
-    let original = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/joints/crs-a255.toml");
-    let mut text = std::fs::read_to_string(&original).unwrap();
-    for (from, to) in [
-        ("tpdo_window_ms = 5", "tpdo_window_ms = 200".to_owned()),
-        (
-            "drive_consumer_ms = 150",
-            "drive_consumer_ms = 2000".to_owned(),
-        ),
-        (
-            "master_consumer_ms = 150",
-            "master_consumer_ms = 2000".to_owned(),
-        ),
-        ("stale_cycles = 5", format!("stale_cycles = {STALE_CYCLES}")),
-        ("stop_after_ms = 200", "stop_after_ms = 500".to_owned()),
-    ] {
-        assert!(text.contains(from), "{original:?} has no `{from}`");
-        text = text.replace(from, &to);
-    }
-    std::fs::create_dir_all(directory.join("joints")).unwrap();
-    std::fs::write(directory.join("joints/a255.toml"), text).unwrap();
-    let process = format!(
-        "joints = \"joints/a255.toml\"\n\
-         [service]\nnamespace = \"overridden-by-the-option\"\n\
-         [bus]\ninterface = \"user:{bus}\"\n"
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/crs-a255.toml");
+    std::fs::create_dir_all(directory).unwrap();
+    let cell = format!(
+        "based_on = {shipped:?}\n\
+         [bus]\ninterface = \"user:{bus}\"\n\
+         [drives.timeouts]\ntpdo_window_ms = 200\n\
+         [drives.heartbeat]\ndrive_consumer_ms = 2000\nmaster_consumer_ms = 2000\n\
+         [drives.stream]\nstale_cycles = {STALE_CYCLES}\nstop_after_ms = 500\n"
     );
+    std::fs::write(directory.join("a255.toml"), cell).unwrap();
+    let process = "cell = \"a255.toml\"\n\
+         [service]\nnamespace = \"overridden-by-the-option\"\n";
     let path = directory.join("joints.toml");
     std::fs::write(&path, process).unwrap();
     path
@@ -80,7 +68,9 @@ impl Rig {
         let bus = unique_name("joints", name);
         let directory = ScratchDir::new("joints", name);
         let config_path = write_config(&directory, &bus);
-        let joints_config = JointsConfig::load(&directory.join("joints/a255.toml")).unwrap();
+        let joints_config = vservo_config::Cell::load(&directory.join("a255.toml"), &[])
+            .unwrap()
+            .joints;
         let initial: Vec<f64> = joints_config
             .joints
             .iter()
@@ -166,7 +156,10 @@ fn a_bad_config_is_one_line_and_exit_1() {
     let path = directory.join("joints.toml");
     std::fs::write(
         &path,
-        "joints = \"nowhere.toml\"\n[bus]\ninterface = \"user:x\"\n[realtime]\npriority = 200\n",
+        format!(
+            "cell = {:?}\n[realtime]\npriority = 200\n",
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/crs-a255.toml")
+        ),
     )
     .unwrap();
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-joints"))

@@ -63,6 +63,12 @@ fn default_stop_timeout() -> f64 {
 #[serde(deny_unknown_fields)]
 struct FileFormat {
     namespace: String,
+    /// The cell description every process gets (`--cell`), relative to this file.
+    #[serde(default)]
+    cell: Option<PathBuf>,
+    /// The one they get with `--sim`.
+    #[serde(default)]
+    sim_cell: Option<PathBuf>,
     #[serde(rename = "process")]
     processes: Vec<ProcessEntry>,
 }
@@ -114,6 +120,10 @@ pub struct ProcessSpec {
 pub struct LauncherConfig {
     pub path: PathBuf,
     pub namespace: String,
+    /// The cell description passed to every process (`--cell`); `None`: each reads its own.
+    pub cell: Option<PathBuf>,
+    /// The one passed with `--sim`.
+    pub sim_cell: Option<PathBuf>,
     /// All entries in start order, sim-only ones included.
     pub processes: Vec<ProcessSpec>,
 }
@@ -228,11 +238,33 @@ impl LauncherConfig {
                 name: entry.name,
             });
         }
+        if processes
+            .iter()
+            .any(|p| p.name == vservo_runtime::config_file::CELL_PREFIX)
+        {
+            return Err(ConfigFileError::invalid(
+                path,
+                "process",
+                "no process may be named \"cell\": `--set cell.KEY=VALUE` sets the cell's keys",
+            ));
+        }
         Ok(Self {
             path: path.to_owned(),
             namespace: file.namespace,
+            cell: file.cell.map(|cell| base.join(cell)),
+            sim_cell: file.sim_cell.map(|cell| base.join(cell)),
             processes,
         })
+    }
+}
+
+impl LauncherConfig {
+    /// The cell description the processes get with or without `--sim`.
+    pub fn cell_for(&self, sim: bool) -> Option<&Path> {
+        match (&self.sim_cell, sim) {
+            (Some(sim_cell), true) => Some(sim_cell),
+            _ => self.cell.as_deref(),
+        }
     }
 }
 

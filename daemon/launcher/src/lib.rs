@@ -43,6 +43,8 @@ pub enum LaunchError {
         binary: String,
         searched: String,
     },
+    #[error("--set {text:?}: the key must start with a process name of vservo.toml or `cell.`")]
+    UnknownOverride { text: String },
     #[error("process `{process}`: configuration file {path:?} does not exist")]
     ChildConfigMissing { process: String, path: PathBuf },
     #[error("process `{process}`: `{service}` is not a valid iceoryx2 service name")]

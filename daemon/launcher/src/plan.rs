@@ -5,6 +5,8 @@
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
 
+use vservo_runtime::config_file::{CELL_PREFIX, Override};
+
 use crate::config::{BinarySpec, LauncherConfig, ProcessSpec, Readiness};
 use crate::{LaunchError, readiness};
 
@@ -18,6 +20,9 @@ pub struct UpOptions {
     /// Where bare binary names are looked up before PATH; `None`: the directory of the running
     /// executable (the cargo target dir or the install dir of `vservo`).
     pub bin_dir: Option<PathBuf>,
+    /// `--set PROCESS.KEY=VALUE` (a key of that process's file) and `--set cell.KEY=VALUE`
+    /// (of the cell description, for every process).
+    pub set: Vec<Override>,
 }
 
 /// One process to start.
@@ -27,6 +32,10 @@ pub struct PlannedProcess {
     pub executable: PathBuf,
     /// The `--config` it gets.
     pub config: PathBuf,
+    /// The `--cell` it gets, if vservo.toml names one.
+    pub cell: Option<PathBuf>,
+    /// The `--set` overrides it gets (keys of its own file, and `cell.` keys).
+    pub set: Vec<Override>,
 }
 
 impl PlannedProcess {
@@ -56,6 +65,18 @@ impl Plan {
                 .ok()
                 .and_then(|exe| exe.parent().map(Path::to_owned)),
         };
+        for item in &options.set {
+            let known = item.strip_prefix(CELL_PREFIX).is_some()
+                || config
+                    .processes
+                    .iter()
+                    .any(|p| item.strip_prefix(&p.name).is_some());
+            if !known {
+                return Err(LaunchError::UnknownOverride {
+                    text: item.text.clone(),
+                });
+            }
+        }
         let mut processes = Vec::new();
         for spec in config
             .processes
@@ -79,10 +100,23 @@ impl Plan {
                     });
                 }
             }
+            let set = options
+                .set
+                .iter()
+                .filter_map(|item| {
+                    if item.strip_prefix(CELL_PREFIX).is_some() {
+                        Some(item.clone())
+                    } else {
+                        item.strip_prefix(&spec.name)
+                    }
+                })
+                .collect();
             processes.push(PlannedProcess {
                 spec: spec.clone(),
                 executable,
                 config: child_config,
+                cell: config.cell_for(options.sim).map(Path::to_owned),
+                set,
             });
         }
         Ok(Self {

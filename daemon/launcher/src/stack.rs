@@ -532,7 +532,16 @@ fn spawn(process: &PlannedProcess, namespace: &str) -> Result<Running, LaunchErr
         .arg("--config")
         .arg(&process.config)
         .arg("--namespace")
-        .arg(namespace)
+        .arg(namespace);
+    if let Some(cell) = &process.cell {
+        command.arg("--cell").arg(cell);
+    }
+    for item in &process.set {
+        command
+            .arg("--set")
+            .arg(format!("{}={}", item.key, item.value));
+    }
+    command
         // The children are not the service manager's units: their READY=1 and watchdog
         // pings must not reach a unit that runs `vservo up` itself.
         .env_remove("NOTIFY_SOCKET")

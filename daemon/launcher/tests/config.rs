@@ -62,7 +62,19 @@ fn the_shipped_configuration_starts_the_cell_in_data_flow_order() {
         assert_eq!(process.sim_binary, None, "{}", process.name);
     }
     let cell = &config.processes[0];
-    assert!(cell.config_for(true).ends_with("config/cell/sim-a465.toml"));
+    assert!(cell.config_for(true).ends_with("config/sim-cell.toml"));
+    assert!(
+        config
+            .cell_for(false)
+            .unwrap()
+            .ends_with("config/cells/crs-a465.toml")
+    );
+    assert!(
+        config
+            .cell_for(true)
+            .unwrap()
+            .ends_with("config/cells/sim-a465.toml")
+    );
     assert_eq!(camera.max_restarts, 3);
     assert_eq!(camera.restart_backoff, Duration::from_secs(1));
 }

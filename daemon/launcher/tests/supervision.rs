@@ -446,7 +446,7 @@ fn dropping_the_stack_stops_it() {
 #[test]
 fn sim_selects_the_sim_only_processes_their_sim_binary_and_sim_config() {
     let bench = Bench::new("sim-plan");
-    bench.standin("cell", "");
+    bench.standin("plant", "");
     bench.standin("camera", "");
     bench.standin("camera-sim", "");
     // The simulated cell's camera: another executable (here a link to the stand-in).
@@ -454,7 +454,7 @@ fn sim_selects_the_sim_only_processes_their_sim_binary_and_sim_config() {
     std::os::unix::fs::symlink(common::STANDIN, &sim_camera).expect("link the stand-in");
     let config = bench.config(&[
         bench.entry(
-            "cell",
+            "plant",
             "sim_only = true\nrestart = \"never\"\nready_after_s = 0.0",
         ),
         bench.entry(
@@ -479,14 +479,78 @@ fn sim_selects_the_sim_only_processes_their_sim_binary_and_sim_config() {
             sim: true,
             namespace: Some("elsewhere".into()),
             bin_dir: None,
+            set: Vec::new(),
         },
     )
     .expect("plan");
     let names: Vec<&str> = sim.processes.iter().map(|p| p.name()).collect();
-    assert_eq!(names, ["cell", "camera"]);
+    assert_eq!(names, ["plant", "camera"]);
     assert_eq!(sim.processes[1].config, bench.dir.join("camera-sim.toml"));
     assert_eq!(sim.processes[1].executable, bench.dir.join("./sim-camera"));
     assert_eq!(sim.namespace, "elsewhere");
+}
+
+#[test]
+fn the_cell_and_the_overrides_reach_each_process_and_unknown_ones_are_refused() {
+    let bench = Bench::new("overrides");
+    bench.standin("plant", "");
+    bench.standin("camera", "");
+    let text = format!(
+        "namespace = \"{}\"\ncell = \"cells/real.toml\"\nsim_cell = \"cells/sim.toml\"\n\n{}\n{}",
+        bench.namespace,
+        bench.entry("plant", "restart = \"never\"\nready_after_s = 0.0"),
+        bench.entry("camera", "restart = \"never\"\nready_after_s = 0.0"),
+    );
+    let path = bench.dir.join("vservo.toml");
+    std::fs::write(&path, &text).expect("write vservo.toml");
+    let config = vservo_launcher::LauncherConfig::load(&path).expect("valid");
+    let set = [
+        "camera.source.stall_timeout_ms=500",
+        "cell.bus.interface=vcan0",
+    ]
+    .iter()
+    .map(|text| text.parse().unwrap())
+    .collect();
+    let plan = Plan::new(
+        &config,
+        &UpOptions {
+            sim: true,
+            set,
+            ..UpOptions::default()
+        },
+    )
+    .expect("plan");
+    let [plant, camera] = &plan.processes[..] else {
+        panic!("two processes");
+    };
+    assert_eq!(plant.cell, Some(bench.dir.join("cells/sim.toml")));
+    let keys = |p: &vservo_launcher::PlannedProcess| -> Vec<String> {
+        p.set.iter().map(|o| o.key.clone()).collect()
+    };
+    assert_eq!(keys(plant), ["cell.bus.interface"]);
+    assert_eq!(
+        keys(camera),
+        ["source.stall_timeout_ms", "cell.bus.interface"]
+    );
+    let real = Plan::new(&config, &UpOptions::default()).expect("plan");
+    assert_eq!(
+        real.processes[0].cell,
+        Some(bench.dir.join("cells/real.toml"))
+    );
+
+    let unknown = UpOptions {
+        set: vec!["tracker.tracker.period_s=0.04".parse().unwrap()],
+        ..UpOptions::default()
+    };
+    let error = Plan::new(&config, &unknown).expect_err("no process `tracker`");
+    assert!(
+        error.to_string().contains("tracker.tracker.period_s"),
+        "{error}"
+    );
+
+    std::fs::write(&path, text.replace("name = \"plant\"", "name = \"cell\"")).unwrap();
+    let error = vservo_launcher::LauncherConfig::load(&path).expect_err("a process named cell");
+    assert!(error.to_string().contains("cell"), "{error}");
 }
 
 #[test]

@@ -42,6 +42,28 @@ pub fn error_chain(error: &dyn std::error::Error) -> String {
     text
 }
 
+/// The options of every process's command line that change its configuration without a
+/// copy of the files: `--cell` and `--set` (flattened into each binary's arguments).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ConfigOptions {
+    /// The cell description, instead of the one the configuration file names.
+    #[arg(long, value_name = "FILE")]
+    pub cell: Option<std::path::PathBuf>,
+    /// KEY=VALUE on top of the configuration file (KEY dotted, `name[i]` for an array
+    /// element; `cell.KEY` sets a key of the cell description); repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<vservo_config::Override>,
+}
+
+impl ConfigOptions {
+    pub fn overrides(&self) -> vservo_config::Overrides {
+        vservo_config::Overrides {
+            cell: self.cell.clone(),
+            set: self.set.clone(),
+        }
+    }
+}
+
 /// A `--namespace` override: non-empty and without whitespace (it prefixes iceoryx2 service
 /// names).
 pub fn namespace_override(namespace: &str) -> Result<String, String> {

@@ -31,7 +31,6 @@
 //! [`FrameSource::next_frame`] and the subscriber are made at start-up.
 
 use std::mem::MaybeUninit;
-use std::path::Path;
 use std::time::Duration;
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
@@ -43,12 +42,13 @@ use vservo_messages::{
 
 use crate::render::Renderer;
 use crate::scene::Scene;
+use vservo_config::{Cell, ConfigFileError};
 
 /// Why the `sim` source could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum SimSourceError {
-    #[error("cannot read the scene of the sim source")]
-    Scene(#[source] crate::ScenarioError),
+    #[error("the scene of the sim source")]
+    Scene(#[source] ConfigFileError),
     #[error("cannot build the renderer for the scene")]
     Render(#[from] crate::render::RenderError),
     #[error(transparent)]
@@ -346,26 +346,30 @@ impl FrameSource for SimSource {
     }
 }
 
-/// [`SimSource`] as the camera process's `sim` source (`[source] kind = "sim"`): the scene
-/// file is read when the configuration is loaded, and again when the source opens.
+/// [`SimSource`] as the camera process's `sim` source (`[source] kind = "sim"`): the cell's
+/// scene is checked when the configuration is loaded, and built when the source opens.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct RenderedCamera;
 
 impl RenderedSource for RenderedCamera {
-    fn check_scene(&self, scene: &Path) -> Result<(), String> {
-        Scene::load(scene)
-            .map(|_| ())
-            .map_err(|error| error.to_string())
+    fn check_scene(&self, cell: &Cell) -> Result<(), ConfigFileError> {
+        if cell.sim.is_none() {
+            return Err(cell.invalid(
+                "sim",
+                "a rendered camera needs a simulated cell (one with a [sim] table)",
+            ));
+        }
+        Scene::of_cell(cell).map(|_| ())
     }
 
     fn open(
         &self,
-        scene: &Path,
+        cell: &Cell,
         frames_per_second: u32,
         services: &Services<'_>,
         stall_timeout: Duration,
     ) -> Result<Box<dyn FrameSource>, SourceError> {
-        let scene = Scene::load(scene).map_err(SimSourceError::Scene)?;
+        let scene = Scene::of_cell(cell).map_err(SimSourceError::Scene)?;
         Ok(Box::new(SimSource::open(
             services,
             &scene,

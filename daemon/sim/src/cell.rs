@@ -7,7 +7,7 @@
 //! publishes the object in the camera frame as [`SimTruth`]. The object sits still in the
 //! base frame or moves at a constant velocity. See docs/sim-cell.md.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
@@ -15,33 +15,22 @@ use nalgebra::{Isometry3, Translation3, Vector3, Vector6};
 use serde::Deserialize;
 use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_joints::clock::{Clock, CycleTimer, MonotonicClock};
-use vservo_joints::config::{ConfigError as JointsConfigError, JointsConfig};
+use vservo_joints::config::JointsConfig;
 use vservo_math::pose::isometry_from_pose_vector;
-use vservo_math::robot::{
-    IkOptions, JointLag, JointVector, KinematicsError, RobotModel, SerialArm,
-};
+use vservo_math::robot::{IkOptions, JointLag, JointVector, KinematicsError, SerialArm};
 use vservo_messages::{MAX_JOINTS, MessageError, Services, SimTruth, open_node};
 use vservo_runtime::{
     ConfigFileError, RealtimeConfig, SupervisionError, Supervisor, apply_realtime,
 };
 
-use crate::ScenarioError;
 use crate::amplifier::cell::SimulatedJoints;
-use crate::arm::load_robot;
+use vservo_runtime::config_file::{Overrides, ProcessFile};
 
 /// Why the cell cannot start or ended with an error.
 #[derive(Debug, thiserror::Error)]
 pub enum CellError {
     #[error(transparent)]
     Config(#[from] ConfigFileError),
-    #[error("robot file: {0}")]
-    Robot(#[source] ScenarioError),
-    #[error("joints file {path:?}: {source}")]
-    Joints {
-        path: PathBuf,
-        #[source]
-        source: JointsConfigError,
-    },
     #[error("CAN interface {interface:?}: {source}")]
     Can {
         interface: String,
@@ -65,10 +54,6 @@ pub enum CellError {
 struct RawFile {
     #[serde(default)]
     service: RawService,
-    cell: RawCell,
-    start: RawStart,
-    #[serde(default)]
-    object: RawObject,
     #[serde(default)]
     realtime: RealtimeConfig,
 }
@@ -89,39 +74,8 @@ impl Default for RawService {
     }
 }
 
-fn default_rate_hz() -> f64 {
-    100.0
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawCell {
-    robot: PathBuf,
-    joints: PathBuf,
-    interface: String,
-    #[serde(default = "default_rate_hz")]
-    rate_hz: f64,
-    servo_lag_s: Option<f64>,
-    #[serde(default)]
-    hand_eye: [f64; 6],
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawStart {
-    joints: Vec<f64>,
-    object_in_camera: [f64; 6],
-}
-
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawObject {
-    pose_in_base: Option<[f64; 6]>,
-    #[serde(default)]
-    velocity: [f64; 3],
-}
-
-/// The checked configuration of the cell (`config/cell/*.toml`).
+/// The checked configuration of the simulated cell: its process file (`config/sim-cell.toml`)
+/// and the simulated cell description it names (`[sim]` of `config/cells/sim-a465.toml`).
 #[derive(Debug, Clone)]
 pub struct CellConfig {
     pub namespace: String,
@@ -131,7 +85,7 @@ pub struct CellConfig {
     /// Period of the truth timer (ns).
     pub period_ns: u64,
     pub arm: SerialArm,
-    /// Node ids, scales and limits of the drives: the same file `vservo-joints` reads.
+    /// Node ids, scales and limits of the drives: the cell's, as `vservo-joints` reads them.
     pub joints: JointsConfig,
     /// `T_EC`: the camera in the end-effector (flange) frame.
     pub hand_eye: Isometry3<f64>,
@@ -149,142 +103,80 @@ pub struct CellConfig {
     pub realtime: RealtimeConfig,
 }
 
-fn finite(values: &[f64]) -> bool {
-    values.iter().all(|v| v.is_finite())
-}
-
 impl CellConfig {
-    /// Reads and checks `path`; the robot and joints files are relative to its folder.
-    pub fn load(path: impl AsRef<Path>) -> Result<Self, CellError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigFileError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text, path)
+    /// Reads and checks the process file `path` and the simulated cell it names, with
+    /// `overrides`.
+    pub fn load(path: impl AsRef<Path>, overrides: &Overrides) -> Result<Self, CellError> {
+        Self::from_file(ProcessFile::read(path.as_ref(), overrides)?)
     }
 
     /// Parses `text` as if read from `path`.
-    pub fn parse(text: &str, path: &Path) -> Result<Self, CellError> {
-        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
-        let invalid = |key: &str, problem: String| ConfigFileError::invalid(path, key, problem);
+    pub fn parse(text: &str, path: &Path, overrides: &Overrides) -> Result<Self, CellError> {
+        Self::from_file(ProcessFile::parse(text, path, overrides)?)
+    }
+
+    fn from_file(file: ProcessFile<RawFile>) -> Result<Self, CellError> {
+        let ProcessFile {
+            document,
+            file: raw,
+            cell,
+        } = file;
         if let Some(problem) =
             vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
         {
-            return Err(invalid("service.namespace", problem).into());
+            return Err(document.invalid("service.namespace", problem).into());
         }
         if raw.service.node_name.is_empty() {
-            return Err(invalid("service.node_name", "must not be empty".into()).into());
-        }
-        if raw.cell.interface.trim().is_empty() {
-            return Err(invalid("cell.interface", "must name a CAN interface".into()).into());
-        }
-        if !(raw.cell.rate_hz.is_finite() && raw.cell.rate_hz > 0.0 && raw.cell.rate_hz <= 10_000.0)
-        {
-            return Err(invalid(
-                "cell.rate_hz",
-                format!("must be in (0, 10000] Hz, got {}", raw.cell.rate_hz),
-            )
-            .into());
-        }
-        if !finite(&raw.cell.hand_eye) {
-            return Err(invalid("cell.hand_eye", "must be finite".into()).into());
-        }
-        if !finite(&raw.start.object_in_camera) {
-            return Err(invalid("start.object_in_camera", "must be finite".into()).into());
-        }
-        if raw.start.object_in_camera[2] <= 0.0 {
-            return Err(invalid(
-                "start.object_in_camera",
-                format!(
-                    "Z must be in front of the camera (> 0), got {}",
-                    raw.start.object_in_camera[2]
-                ),
-            )
-            .into());
-        }
-        if !finite(&raw.object.velocity) {
-            return Err(invalid("object.velocity", "must be finite".into()).into());
-        }
-        if raw.object.pose_in_base.is_some_and(|pose| !finite(&pose)) {
-            return Err(invalid("object.pose_in_base", "must be finite".into()).into());
+            return Err(document
+                .invalid("service.node_name", "must not be empty")
+                .into());
         }
         if let Err((key, problem)) = raw.realtime.check() {
-            return Err(invalid(key, problem).into());
+            return Err(document.invalid(key, problem).into());
         }
-
-        let dir = path.parent().unwrap_or(Path::new("."));
-        let robot_path = dir.join(&raw.cell.robot);
-        let arm = match load_robot(&robot_path).map_err(CellError::Robot)? {
-            RobotModel::Arm(arm) => arm,
-            RobotModel::Free => {
-                return Err(invalid(
-                    "cell.robot",
-                    format!(
-                        "{} is a free camera, the cell needs an arm",
-                        robot_path.display()
-                    ),
+        let Some(sim) = cell.sim.clone() else {
+            return Err(cell
+                .invalid(
+                    "sim",
+                    "the simulated cell needs a cell description with a [sim] table",
                 )
                 .into());
-            }
         };
-        let joints_path = dir.join(&raw.cell.joints);
-        let joints = JointsConfig::load(&joints_path).map_err(|source| CellError::Joints {
-            path: joints_path.clone(),
-            source,
-        })?;
-        if joints.joints.len() != arm.dof() {
-            return Err(invalid(
-                "cell.joints",
-                format!(
-                    "{} configures {} joints, the arm has {}",
-                    joints_path.display(),
-                    joints.joints.len(),
-                    arm.dof()
-                ),
-            )
-            .into());
-        }
-        let servo = match raw.cell.servo_lag_s {
-            Some(tau) => JointLag::new(tau)
-                .map_err(|error| invalid("cell.servo_lag_s", error.to_string()))?,
+        let invalid = |key: &str, problem: String| cell.invalid(key, problem);
+        let arm = *cell.arm();
+        let joints = cell.joints.clone();
+        let servo = match sim.servo_lag_s {
+            Some(tau) => {
+                JointLag::new(tau).map_err(|error| invalid("sim.servo_lag_s", error.to_string()))?
+            }
             None => *arm.lag(),
         };
-        if raw.start.joints.len() != arm.dof() || !finite(&raw.start.joints) {
-            return Err(invalid(
-                "start.joints",
-                format!(
-                    "needs {} finite values (one per joint), got {}",
-                    arm.dof(),
-                    raw.start.joints.len()
-                ),
-            )
-            .into());
-        }
-        let hand_eye = isometry_from_pose_vector(&Vector6::from(raw.cell.hand_eye));
+        let hand_eye = cell.hand_eye;
         let start_object_in_camera =
-            isometry_from_pose_vector(&Vector6::from(raw.start.object_in_camera));
-        let configured_object = raw
+            isometry_from_pose_vector(&Vector6::from(sim.start.object_in_camera));
+        let configured_object = sim
             .object
             .pose_in_base
             .map(|pose| isometry_from_pose_vector(&Vector6::from(pose)));
 
         // With the object's base pose given, the start joints are where the camera sees it at
         // `start.object_in_camera` (inverse kinematics seeded by `start.joints`).
-        let mut q = joint_vector(&raw.start.joints);
+        let mut q = joint_vector(&sim.start.joints);
         let joints_key = if let Some(object) = configured_object {
             let flange = object * start_object_in_camera.inverse() * hand_eye.inverse();
             q = arm
                 .inverse_kinematics(&flange, &q, &IkOptions::default())
                 .map_err(|error: KinematicsError| {
                     invalid(
-                        "object.pose_in_base",
-                        format!("no arm pose sees the object at start.object_in_camera: {error}"),
+                        "sim.object.pose_in_base",
+                        format!(
+                            "no arm pose sees the object at sim.start.object_in_camera: {error}"
+                        ),
                     )
                 })?;
-            "object.pose_in_base"
+            "sim.object.pose_in_base"
         } else {
-            "start.joints"
+            "sim.start.joints"
         };
         arm.limits()
             .check_position(&q)
@@ -300,7 +192,7 @@ impl CellConfig {
                         q[i],
                         joint.lower,
                         joint.upper,
-                        joints_path.display()
+                        cell.robot_path.display()
                     ),
                 )
                 .into());
@@ -314,8 +206,8 @@ impl CellConfig {
         Ok(Self {
             namespace: raw.service.namespace,
             node_name: raw.service.node_name,
-            interface: raw.cell.interface,
-            period_ns: (1e9 / raw.cell.rate_hz).round() as u64,
+            interface: cell.interface.clone(),
+            period_ns: (1e9 / sim.rate_hz).round() as u64,
             arm,
             joints,
             hand_eye,
@@ -323,7 +215,7 @@ impl CellConfig {
             start_joints,
             start_object_in_camera,
             object_in_base,
-            object_velocity: Vector3::from(raw.object.velocity),
+            object_velocity: Vector3::from(sim.object.velocity),
             realtime: raw.realtime,
         })
     }

@@ -22,7 +22,7 @@ use nalgebra::{Isometry3, Matrix2, Matrix3, Point2, Vector2, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
-use serde::Deserialize;
+
 use vservo_math::MAX_FEATURES;
 use vservo_math::camera::Camera;
 use vservo_math::circle::{Circle, image_of_circle};
@@ -35,50 +35,8 @@ const BOUND_SAMPLES: usize = 48;
 /// (Φ(−5) ≈ 3e-7).
 const SATURATED_SIGMAS: f64 = 5.0;
 
-/// How the scene looks. Grey levels are 0..255.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RenderConfig {
-    /// Background brightness at the image centre.
-    pub background_level: f64,
-    /// Relative change of the illumination from the left to the right edge and from the top to
-    /// the bottom edge (0.2: 20 % brighter on the right than on the left).
-    pub illumination_gradient: [f64; 2],
-    /// Brightness of a hole relative to the lit surface around it.
-    pub hole_albedo: f64,
-    /// Standard deviation of the optical blur, px (0: a perfectly sharp lens).
-    pub blur_sigma_px: f64,
-    /// Sensor noise, grey levels.
-    pub noise_sigma: f64,
-    pub seed: u64,
-    /// The object's plate, whose four corners are corner features; none by default.
-    pub plate: Option<Plate>,
-}
-
-/// A rectangular plate in the object's z = 0 plane, centred on its origin, lit brighter (or
-/// darker) than the background; the holes lie on it.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Plate {
-    /// Half sizes along the object's x and y, cm.
-    pub half_size: [f64; 2],
-    /// Brightness relative to the background (1.2: 20 % brighter).
-    pub brightness: f64,
-}
-
-impl Default for RenderConfig {
-    fn default() -> Self {
-        Self {
-            background_level: 190.0,
-            illumination_gradient: [0.2, -0.1],
-            hole_albedo: 0.2,
-            blur_sigma_px: 0.6,
-            noise_sigma: 2.0,
-            seed: 1,
-            plate: None,
-        }
-    }
-}
+/// How the scene looks: part of the cell description (`[sim.render]`).
+pub use vservo_config::cell::{Plate, RenderConfig};
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum RenderError {

@@ -22,23 +22,20 @@ use vservo_test_support::unique_name;
 const PATIENCE: Duration = Duration::from_secs(20);
 
 fn config_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cell")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config")
 }
 
-/// The shipped configuration with `edit` applied, read as if it were the shipped file.
-fn config(edit: impl Fn(String) -> String) -> Result<CellConfig, CellError> {
-    let path = config_dir().join("sim-a465.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    CellConfig::parse(&edit(text), &path)
+/// The shipped configuration with the overrides `set` (`--set` arguments).
+fn config(set: &[String]) -> Result<CellConfig, CellError> {
+    let overrides = vservo_runtime::Overrides {
+        cell: None,
+        set: set.iter().map(|text| text.parse().unwrap()).collect(),
+    };
+    CellConfig::load(config_dir().join("sim-cell.toml"), &overrides)
 }
 
-fn in_namespace(namespace: &str) -> impl Fn(String) -> String + '_ {
-    move |text: String| {
-        text.replace(
-            "namespace = \"vservo\"",
-            &format!("namespace = \"{namespace}\""),
-        )
-    }
+fn in_namespace(namespace: &str) -> String {
+    format!("service.namespace={namespace}")
 }
 
 struct RunningCell {
@@ -121,7 +118,7 @@ fn track(driver: &mut JointDriver<UserBusMember>, goal: &[f64]) -> JointStates {
 #[test]
 fn the_truth_follows_the_drives_moved_by_the_joint_master() {
     let namespace = unique_name("sim-cell", "follows");
-    let config = config(in_namespace(&namespace)).unwrap();
+    let config = config(&[in_namespace(&namespace)]).unwrap();
     let (node, _) = open_node("sim-cell-test-follows").unwrap();
     let services = Services::new(&node, &namespace);
     let inlet = services.sim_truth().unwrap().inlet().unwrap();
@@ -229,15 +226,13 @@ fn the_truth_follows_the_drives_moved_by_the_joint_master() {
 fn a_moving_target_moves_at_the_configured_velocity() {
     let namespace = unique_name("sim-cell", "moving");
     let velocity = Vector3::new(2.0, -1.0, 0.5);
-    let config = config(|text| {
-        in_namespace(&namespace)(text).replace(
-            "velocity = [0.0, 0.0, 0.0]",
-            &format!(
-                "velocity = [{}, {}, {}]",
-                velocity.x, velocity.y, velocity.z
-            ),
-        )
-    })
+    let config = config(&[
+        in_namespace(&namespace),
+        format!(
+            "cell.sim.object.velocity=[{}, {}, {}]",
+            velocity.x, velocity.y, velocity.z
+        ),
+    ])
     .unwrap();
     assert_eq!(config.object_velocity, velocity);
     let (node, _) = open_node("sim-cell-test-moving").unwrap();
@@ -283,22 +278,16 @@ fn a_moving_target_moves_at_the_configured_velocity() {
 
 #[test]
 fn the_start_joints_follow_from_the_object_pose_by_inverse_kinematics() {
-    let shipped = config(|text| text).unwrap();
+    let shipped = config(&[]).unwrap();
     let base = vservo_math::pose::pose_vector_from_isometry(&shipped.object_in_base);
-    let by_ik = config(|text| {
-        text.replace(
-            "velocity = [0.0, 0.0, 0.0]",
-            &format!(
-                "velocity = [0.0, 0.0, 0.0]\npose_in_base = [{}, {}, {}, {}, {}, {}]",
-                base[0], base[1], base[2], base[3], base[4], base[5]
-            ),
-        )
+    let by_ik = config(&[
+        format!(
+            "cell.sim.object.pose_in_base=[{}, {}, {}, {}, {}, {}]",
+            base[0], base[1], base[2], base[3], base[4], base[5]
+        ),
         // A seed near, not at, the solution: it picks the elbow-up, wrist-not-flipped branch.
-        .replace(
-            "joints = [-0.0797818382, -0.3406548877, -0.4620178002, 0.0, 0.8026726879, 0.0]",
-            "joints = [0.0, -0.3, -0.5, 0.05, 0.7, 0.05]",
-        )
-    })
+        "cell.sim.start.joints=[0.0, -0.3, -0.5, 0.05, 0.7, 0.05]".into(),
+    ])
     .unwrap();
     for joint in 0..6 {
         assert!(
@@ -319,44 +308,43 @@ fn the_start_joints_follow_from_the_object_pose_by_inverse_kinematics() {
 
 #[test]
 fn configuration_errors_name_the_key() {
-    let error_of = |from: &str, to: &str| {
-        let error = config(|text| text.replace(from, to)).unwrap_err();
+    let error_of = |set: &str| {
+        let error = config(&[set.to_owned()]).unwrap_err();
         vservo_runtime::shell::error_chain(&error)
     };
-    let error = error_of(
-        "joints = [-0.0797818382, -0.3406548877, -0.4620178002, 0.0, 0.8026726879, 0.0]",
-        "joints = [0.0, 0.0]",
-    );
+    let error = error_of("cell.sim.start.joints=[0.0, 0.0]");
     assert!(
-        error.contains("start.joints") && error.contains("needs 6"),
+        error.contains("sim.start.joints") && error.contains("needs 6"),
         "{error}"
     );
-    let error = error_of("-0.3406548877", "-1.9");
-    assert!(error.contains("start.joints"), "{error}");
-    let error = error_of(
-        "[0.0, 0.0, 30.0, 0.0, 0.0, 0.0]",
-        "[0.0, 0.0, -30.0, 0.0, 0.0, 0.0]",
-    );
+    let error = error_of("cell.sim.start.joints[1]=-1.9");
+    assert!(error.contains("sim.start.joints"), "{error}");
+    let error = error_of("cell.sim.start.object_in_camera=[0.0, 0.0, -30.0, 0.0, 0.0, 0.0]");
     assert!(
-        error.contains("start.object_in_camera") && error.contains("Z"),
+        error.contains("sim.start.object_in_camera") && error.contains("Z"),
         "{error}"
     );
-    let error = error_of("rate_hz = 100.0", "rate_hz = 0.0");
-    assert!(error.contains("cell.rate_hz"), "{error}");
-    let error = error_of("servo_lag_s = 0.02", "servo_lag_s = -1.0");
-    assert!(error.contains("cell.servo_lag_s"), "{error}");
-    let error = error_of("../joints/crs-a465.toml", "../joints/crs-a255.toml");
+    let error = error_of("cell.sim.rate_hz=0.0");
+    assert!(error.contains("sim.rate_hz"), "{error}");
+    let error = error_of("cell.sim.servo_lag_s=-1.0");
+    assert!(error.contains("sim.servo_lag_s"), "{error}");
+    let robot = config_dir().join("robots/crs-a255.toml");
+    let error = error_of(&format!("cell.robot={robot:?}"));
     assert!(
-        error.contains("cell.joints") && error.contains("5 joints"),
+        error.contains("drives.joints") && error.contains("5 joints"),
         "{error}"
     );
-    let error = error_of("../robots/crs-a465.toml", "../robots/missing.toml");
+    let error = error_of("cell.robot=\"missing.toml\"");
     assert!(error.contains("missing.toml"), "{error}");
-    let error = error_of("rate_hz = 100.0", "rate_hz = 100.0\nspeed = 3");
+    let error = error_of("cell.sim.speed=3");
     assert!(error.contains("speed"), "{error}");
-    let error = error_of(
-        "[object]",
-        "[object]\npose_in_base = [500.0, 0.0, 0.0, 0.0, 0.0, 0.0]",
-    );
-    assert!(error.contains("object.pose_in_base"), "{error}");
+    let error = error_of("cell.sim.object.pose_in_base=[500.0, 0.0, 0.0, 0.0, 0.0, 0.0]");
+    assert!(error.contains("sim.object.pose_in_base"), "{error}");
+    // A process file naming a cell without the simulation's truth.
+    let overrides = vservo_runtime::Overrides {
+        cell: Some(config_dir().join("cells/crs-a465.toml")),
+        set: Vec::new(),
+    };
+    let error = CellConfig::load(config_dir().join("sim-cell.toml"), &overrides).unwrap_err();
+    assert!(error.to_string().contains("`sim`"), "{error}");
 }

@@ -11,13 +11,13 @@ use vservo_sim::cell::{CellConfig, run_on};
 use vservo_test_support::unique_name;
 
 fn shipped() -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cell/sim-a465.toml")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim-cell.toml")
 }
 
 #[test]
 fn sigterm_ends_the_cell_cleanly() {
     let namespace = unique_name("sim-cell", "sigterm");
-    let mut config = CellConfig::load(shipped()).unwrap();
+    let mut config = CellConfig::load(shipped(), &vservo_runtime::Overrides::default()).unwrap();
     config.namespace = namespace.clone();
     let shutdown = Shutdown::install().unwrap();
     let pid = std::process::id();
@@ -71,7 +71,11 @@ fn a_start_up_failure_is_one_line_and_exit_code_1() {
     let no_bus = Command::new(exe)
         .arg("--config")
         .arg(shipped())
-        .args(["--interface", "vservo-no-such-can", "--namespace"])
+        .args([
+            "--set",
+            "cell.bus.interface=vservo-no-such-can",
+            "--namespace",
+        ])
         .arg(unique_name("sim-cell", "nobus"))
         .env("RUST_LOG", "off")
         .output()

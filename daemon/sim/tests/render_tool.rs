@@ -9,7 +9,7 @@ use vservo_sim::recording::{TRUTH_FILE, read_truth};
 use vservo_test_support::ScratchDir;
 
 fn scene() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim-scene.toml")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/sim-a465.toml")
 }
 
 #[test]
@@ -17,7 +17,7 @@ fn the_tool_writes_frames_index_and_truth() {
     let scratch = ScratchDir::new("sim-render", "tool");
     let out = scratch.join("out");
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-render"))
-        .arg("--scene")
+        .arg("--cell")
         .arg(scene())
         .arg("--out")
         .arg(&out)
@@ -69,7 +69,7 @@ fn the_tool_writes_frames_index_and_truth() {
 #[test]
 fn bad_input_is_one_line_and_exit_code_1() {
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-render"))
-        .args(["--scene", "/nonexistent/scene.toml", "--out", "/tmp/unused"])
+        .args(["--cell", "/nonexistent/scene.toml", "--out", "/tmp/unused"])
         .args(["--from", "0,0,30,0,0,0", "--to", "0,0,30,0,0,0"])
         .output()
         .unwrap();
@@ -81,7 +81,7 @@ fn bad_input_is_one_line_and_exit_code_1() {
     );
     assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-render"))
-        .arg("--scene")
+        .arg("--cell")
         .arg(scene())
         .args(["--out", "/tmp/unused"])
         .output()
@@ -100,7 +100,7 @@ fn a_scenario_renders_its_start_to_goal_path_at_its_rate() {
     let scenario =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios/seed-general.toml");
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-render"))
-        .arg("--scene")
+        .arg("--cell")
         .arg(scene())
         .arg("--out")
         .arg(&out)

@@ -29,7 +29,7 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 const PATIENCE: Duration = Duration::from_secs(60);
 
 fn scene_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/sim-scene.toml")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/sim-a465.toml")
 }
 
 fn scene() -> Scene {
@@ -122,22 +122,24 @@ fn assert_holes_where_projected(scene: &Scene, pose: &Isometry3<f64>, frame: &[u
 #[test]
 fn the_shipped_sim_camera_config_loads_with_the_rendered_source() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/camera-sim.toml");
-    let config = DriverConfig::load(&path, Some(&RenderedCamera)).unwrap();
+    let shipped = vservo_runtime::Overrides::default();
+    let config = DriverConfig::load(&path, &shipped, Some(&RenderedCamera)).unwrap();
     assert_eq!(
         config.source,
         SourceConfig::Sim {
-            scene: path.with_file_name("sim-scene.toml"),
             frames_per_second: 100,
         }
     );
-    let text = "[service]\n[source]\nkind = \"sim\"\n[sim]\nscene = \"missing-scene.toml\"\n";
-    let error = DriverConfig::parse(text, &path, Some(&RenderedCamera))
+    assert_eq!(Scene::of_cell(&config.cell).unwrap(), scene());
+    // A bad look of the cell is refused by the rendered source, naming it.
+    let bad_look = vservo_runtime::Overrides {
+        cell: None,
+        set: vec!["cell.sim.render.hole_albedo=3.0".parse().unwrap()],
+    };
+    let error = DriverConfig::load(&path, &bad_look, Some(&RenderedCamera))
         .unwrap_err()
         .to_string();
-    assert!(
-        error.contains("sim.scene") && error.contains("missing-scene.toml"),
-        "{error}"
-    );
+    assert!(error.contains("sim.render.hole_albedo"), "{error}");
 }
 
 #[test]
@@ -394,6 +396,8 @@ fn the_camera_process_publishes_rendered_frames() {
         &config,
         format!(
             r#"
+cell = {:?}
+
 [service]
 namespace = "not-this-one"
 wait_for_subscribers = 1
@@ -403,10 +407,9 @@ kind = "sim"
 stall_timeout_ms = 200
 
 [sim]
-scene = "{}"
 frames_per_second = 100
 "#,
-            scene_path().display()
+            scene_path()
         ),
     )
     .unwrap();
@@ -481,8 +484,8 @@ fn the_camera_process_reports_a_stall_when_the_cell_stops() {
     std::fs::write(
         &config,
         format!(
-            "[service]\n[source]\nkind = \"sim\"\nstall_timeout_ms = 100\n[sim]\nscene = \"{}\"\n",
-            scene_path().display()
+            "cell = {:?}\n[service]\n[source]\nkind = \"sim\"\nstall_timeout_ms = 100\n[sim]\n",
+            scene_path()
         ),
     )
     .unwrap();

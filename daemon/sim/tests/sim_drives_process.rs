@@ -12,7 +12,6 @@ use std::time::Duration;
 use vservo_can::{ShmBusMember, bus_path};
 use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::MonotonicClock;
-use vservo_joints::config::JointsConfig;
 use vservo_joints::driver::{JointDriver, SetPoint, StreamState};
 use vservo_joints::master::Master;
 use vservo_test_support::{KillOnDrop, unique_name};
@@ -20,13 +19,13 @@ use vservo_test_support::{KillOnDrop, unique_name};
 #[test]
 fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
     let bus = unique_name("sim", "drives");
-    let joints = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/joints/crs-a255.toml");
-    let config = JointsConfig::load(&joints).unwrap();
+    let cell = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/crs-a255.toml");
+    let config = vservo_config::Cell::load(&cell, &[]).unwrap().joints;
     // Killed if the test fails half-way, so no orphan keeps the bus file.
     let mut drives = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_vservo-sim-drives"))
-            .arg("--joints")
-            .arg(&joints)
+            .arg("--cell")
+            .arg(&cell)
             .args(["--interface", &format!("user:{bus}")])
             .stdout(Stdio::piped())
             .spawn()

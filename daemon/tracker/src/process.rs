@@ -11,9 +11,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
-use nalgebra::{Point3, Vector3};
 use serde::Deserialize;
-use vservo_math::camera::{Camera, Distortion, Intrinsics};
+use vservo_math::camera::Camera;
 use vservo_math::circle::Circle;
 use vservo_math::ibvs::Screw;
 use vservo_math::pose::pose_vector_from_isometry;
@@ -22,6 +21,7 @@ use vservo_messages::{
     PoseEstimate, Services, Shutdown, Sleeper, Stamp, Text, TrackedFeatures, TrackerCommand,
     TrackerRequest, TrackerResponse, TrackingState, Wake, monotonic_now_ns, open_node,
 };
+use vservo_runtime::config_file::{Overrides, ProcessFile};
 use vservo_runtime::{RealtimeConfig, SupervisionError, Supervisor, apply_realtime};
 
 use crate::{FrameRef, Rejection, TrackOutput, TrackStatus, Tracker, TrackerConfig, TrackerError};
@@ -34,8 +34,6 @@ pub use vservo_runtime::ConfigFileError as ConfigError;
 struct RawFile {
     #[serde(default)]
     service: RawService,
-    camera: RawCamera,
-    holes: Vec<RawHole>,
     #[serde(default)]
     tracker: TrackerConfig,
     #[serde(default)]
@@ -60,34 +58,6 @@ impl Default for RawService {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawCamera {
-    /// Focal length, cm.
-    focal_length: f64,
-    /// Pixel size (x, y), cm.
-    pixel_pitch: [f64; 2],
-    resolution: [u32; 2],
-    /// Principal point (u0, v0), px.
-    principal_point: [f64; 2],
-    /// Brown–Conrady (k1, k2, p1, p2).
-    #[serde(default)]
-    distortion: [f64; 4],
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawHole {
-    centre: [f64; 3],
-    #[serde(default = "facing_z")]
-    normal: [f64; 3],
-    radius: f64,
-}
-
-fn facing_z() -> [f64; 3] {
-    [0.0, 0.0, 1.0]
-}
-
 /// The checked configuration of the tracker process.
 #[derive(Debug, Clone)]
 pub struct ProcessConfig {
@@ -103,21 +73,24 @@ pub struct ProcessConfig {
 }
 
 impl ProcessConfig {
-    /// Reads and checks `path`.
-    pub fn load(path: impl AsRef<Path>) -> Result<Self, ConfigError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text, path)
+    /// Reads and checks `path` and the cell description it names, with `overrides`.
+    pub fn load(path: impl AsRef<Path>, overrides: &Overrides) -> Result<Self, ConfigError> {
+        Self::from_file(ProcessFile::read(path.as_ref(), overrides)?)
     }
 
     /// Parses `text` as if read from `path`; the tracker itself is built once to check the
     /// combination (model size, window bounds, EKF settings).
-    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let raw: RawFile = vservo_runtime::config_file::parse_toml(text, path)?;
-        let invalid = |key: &str, problem: String| ConfigError::invalid(path, key, problem);
+    pub fn parse(text: &str, path: &Path, overrides: &Overrides) -> Result<Self, ConfigError> {
+        Self::from_file(ProcessFile::parse(text, path, overrides)?)
+    }
+
+    fn from_file(file: ProcessFile<RawFile>) -> Result<Self, ConfigError> {
+        let ProcessFile {
+            document,
+            file: raw,
+            cell,
+        } = file;
+        let invalid = |key: &str, problem: String| document.invalid(key, problem);
         if let Some(problem) =
             vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
         {
@@ -132,51 +105,12 @@ impl ProcessConfig {
                 "must be at least 1".into(),
             ));
         }
-        let intrinsics = Intrinsics {
-            focal_length: raw.camera.focal_length,
-            pixel_pitch: raw.camera.pixel_pitch,
-            resolution: raw.camera.resolution,
-            principal_point: raw.camera.principal_point,
-        };
-        if intrinsics.focal_length.is_nan() || intrinsics.focal_length <= 0.0 {
-            return Err(invalid("camera.focal_length", "must be positive".into()));
-        }
-        if !intrinsics.pixel_pitch.iter().all(|&p| p > 0.0) {
-            return Err(invalid("camera.pixel_pitch", "must be positive".into()));
-        }
-        if intrinsics.resolution.contains(&0) {
-            return Err(invalid("camera.resolution", "must be positive".into()));
-        }
-        if !raw.camera.distortion.iter().all(|c| c.is_finite()) {
-            return Err(invalid("camera.distortion", "must be finite".into()));
-        }
-        let mut holes = Vec::with_capacity(raw.holes.len());
-        for hole in &raw.holes {
-            let normal = Vector3::from(hole.normal);
-            if hole.radius.is_nan() || hole.radius <= 0.0 {
-                return Err(invalid("holes.radius", "must be positive".into()));
-            }
-            if normal.norm().is_nan()
-                || normal.norm() == 0.0
-                || !hole.centre.iter().all(|c| c.is_finite())
-            {
-                return Err(invalid(
-                    "holes.normal",
-                    "must be a finite non-zero vector".into(),
-                ));
-            }
-            holes.push(Circle {
-                centre: Point3::from(hole.centre),
-                normal: normal.normalize(),
-                radius: hole.radius,
-            });
-        }
-        if !(4..=vservo_math::MAX_FEATURES).contains(&holes.len()) {
-            return Err(invalid(
-                "holes",
+        let (camera, holes) = (cell.camera, cell.holes.clone());
+        if holes.len() < 4 {
+            return Err(cell.invalid(
+                "object.holes",
                 format!(
-                    "the model needs 4 to {} holes, got {}",
-                    vservo_math::MAX_FEATURES,
+                    "the tracker's pose needs at least 4 holes, got {}",
                     holes.len()
                 ),
             ));
@@ -184,7 +118,6 @@ impl ProcessConfig {
         if let Err((key, problem)) = raw.realtime.check() {
             return Err(invalid(key, problem));
         }
-        let camera = Camera::new(intrinsics, Distortion::from_array(raw.camera.distortion));
         Tracker::new(camera, &holes, raw.tracker)
             .map_err(|error| invalid("tracker", error.to_string()))?;
         Ok(Self {
@@ -774,82 +707,71 @@ mod tests {
 [service]
 namespace = "test"
 
-[camera]
-focal_length = 0.4
-pixel_pitch = [0.00074, 0.00074]
-resolution = [640, 480]
-principal_point = [319.5, 239.5]
-distortion = [-0.08, 0.01, 0.0, 0.0]
-
-[[holes]]
-centre = [5.0, 5.0, 0.0]
-radius = 0.8
-[[holes]]
-centre = [5.0, -5.0, 0.0]
-radius = 0.8
-[[holes]]
-centre = [-5.0, 5.0, 0.0]
-radius = 0.8
-[[holes]]
-centre = [-5.0, -5.0, 0.0]
-radius = 0.8
-
 [tracker]
 coast_frames = 4
 "#;
 
-    fn error_of(text: &str) -> String {
-        ProcessConfig::parse(text, Path::new("trk.toml"))
+    fn config_dir() -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config")
+    }
+
+    /// The shipped simulated cell, with `set` on top.
+    fn overrides(set: &[&str]) -> Overrides {
+        Overrides {
+            cell: Some(config_dir().join("cells/sim-a465.toml")),
+            set: set.iter().map(|text| text.parse().unwrap()).collect(),
+        }
+    }
+
+    fn error_of(text: &str, set: &[&str]) -> String {
+        ProcessConfig::parse(text, Path::new("trk.toml"), &overrides(set))
             .unwrap_err()
             .to_string()
     }
 
     #[test]
-    fn a_config_parses_with_defaults() {
-        let config = ProcessConfig::parse(CONFIG, Path::new("trk.toml")).unwrap();
+    fn a_config_parses_with_defaults_and_the_cells_camera_and_object() {
+        let config = ProcessConfig::parse(CONFIG, Path::new("trk.toml"), &overrides(&[])).unwrap();
         assert_eq!(config.namespace, "test");
         assert_eq!(config.node_name, "tracker");
-        assert_eq!(config.holes.len(), 4);
+        assert_eq!(config.holes.len(), 5);
         assert_eq!(config.tracker.coast_frames, 4);
         assert_eq!(config.tracker.window, crate::WindowConfig::default());
         assert_eq!(config.camera.distortion.k1, -0.08);
-        assert_eq!(config.holes[0].normal, Vector3::z());
+        assert_eq!(config.holes[0].normal, nalgebra::Vector3::z());
     }
 
     #[test]
     fn errors_name_the_file_and_the_key() {
-        let error = error_of(&CONFIG.replace("focal_length = 0.4", "focal_length = 0.0"));
-        assert!(
-            error.contains("trk.toml") && error.contains("camera.focal_length"),
-            "{error}"
-        );
-        let error = error_of(&CONFIG.replacen("radius = 0.8", "radius = -1.0", 1));
-        assert!(error.contains("holes.radius"), "{error}");
+        let error = error_of(CONFIG, &["cell.camera.focal_length=0.0"]);
+        assert!(error.contains("camera.focal_length"), "{error}");
         let error = error_of(
-            CONFIG
-                .split("[[holes]]")
-                .take(4)
-                .collect::<Vec<_>>()
-                .join("[[holes]]")
-                .as_str(),
+            CONFIG,
+            &["cell.object.holes=[{centre=[0.0,0.0,0.0],radius=1.0}]"],
         );
         assert!(
-            error.contains("`holes`") && error.contains("got 3"),
+            error.contains("object.holes") && error.contains("got 1"),
             "{error}"
         );
-        let error = error_of(&CONFIG.replace("coast_frames = 4", "coast_frame = 4"));
+        let error = error_of(&CONFIG.replace("coast_frames = 4", "coast_frame = 4"), &[]);
         assert!(
-            error.contains("trk.toml") && error.contains("coast_frame"),
+            error.contains("trk.toml") && error.contains("line 6") && error.contains("coast_frame"),
             "{error}"
         );
-        let error =
-            error_of(&CONFIG.replace("coast_frames = 4", "[tracker.window]\nmin_half_px = 0.5"));
+        let error = error_of(
+            &CONFIG.replace("coast_frames = 4", "[tracker.window]\nmin_half_px = 0.5"),
+            &[],
+        );
         assert!(
             error.contains("`tracker`") && error.contains("min_half_px"),
             "{error}"
         );
-        let error = error_of(&CONFIG.replace("[tracker]", "[realtime]\npriority = 120\n[tracker]"));
+        let error = error_of(CONFIG, &["realtime.priority=120"]);
         assert!(error.contains("realtime.priority"), "{error}");
+        let error = ProcessConfig::parse(CONFIG, Path::new("trk.toml"), &Overrides::default())
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("`cell`"), "{error}");
     }
 
     fn command(screw: [f64; 6], period_s: f64, publish_time_ns: u64) -> CameraVelocity {
@@ -931,20 +853,9 @@ coast_frames = 4
 
     #[test]
     fn the_shipped_config_is_valid() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/tracker.toml");
-        let config = ProcessConfig::load(&path).unwrap();
+        let config =
+            ProcessConfig::load(config_dir().join("tracker.toml"), &Overrides::default()).unwrap();
         assert_eq!(config.namespace, vservo_messages::DEFAULT_NAMESPACE);
         assert_eq!(config.holes.len(), 5);
-    }
-
-    /// The `sim` camera renders config/sim-scene.toml: it must show the tracker's object
-    /// through the tracker's camera.
-    #[test]
-    fn the_shipped_scene_matches_the_tracker_model() {
-        let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
-        let config = ProcessConfig::load(config_dir.join("tracker.toml")).unwrap();
-        let scene = vservo_sim::scene::Scene::load(&config_dir.join("sim-scene.toml")).unwrap();
-        assert_eq!(scene.camera, config.camera);
-        assert_eq!(scene.holes, config.holes);
     }
 }

@@ -26,12 +26,15 @@ static GLOBAL: CountingAllocator = CountingAllocator;
 const PERIOD_NS: u64 = 10_000_000;
 
 fn config(namespace: &str) -> ProcessConfig {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/tracker.toml");
-    let text = std::fs::read_to_string(&path).unwrap().replace(
-        "namespace = \"vservo\"",
-        &format!("namespace = \"{namespace}\""),
-    );
-    ProcessConfig::parse(&text, &path).unwrap()
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+    let overrides = vservo_runtime::Overrides {
+        cell: Some(config.join("cells/sim-a465.toml")),
+        set: vec![vservo_runtime::config_file::Override::new(
+            "service.namespace",
+            namespace,
+        )],
+    };
+    ProcessConfig::load(config.join("tracker.toml"), &overrides).unwrap()
 }
 
 /// The tracker process with a camera, a controller and a consumer around it.

@@ -20,8 +20,13 @@ const FIRST_SEQUENCE: u64 = 500;
 #[test]
 fn a_rendered_sequence_replays_through_the_file_source_and_tracks_to_its_truth() {
     let config_dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
-    let scene = Scene::load(&config_dir.join("sim-scene.toml")).unwrap();
-    let tracker_config = ProcessConfig::load(config_dir.join("tracker.toml")).unwrap();
+    let cell = config_dir.join("cells/sim-a465.toml");
+    let scene = Scene::load(&cell).unwrap();
+    let overrides = vservo_runtime::Overrides {
+        cell: Some(cell),
+        set: Vec::new(),
+    };
+    let tracker_config = ProcessConfig::load(config_dir.join("tracker.toml"), &overrides).unwrap();
     let scratch = ScratchDir::new("tracker", "rendered-sequence");
     let directory = scratch.join("frames");
     // About 3 px of image motion per frame with some rotation.

@@ -95,23 +95,23 @@ fn camera_to_tracker_to_subscriber_tracks_every_frame_once() {
     );
     let scratch = ScratchDir::new("tracker-process", "pipeline");
     let namespace = unique_name("tracker-process", "pipeline");
-    let shipped = std::fs::read_to_string(shipped_config_path()).unwrap();
-    let tracker_config_path = scratch.join("tracker.toml");
-    std::fs::write(
-        &tracker_config_path,
-        shipped.replace(
-            "namespace = \"vservo\"",
-            &format!("namespace = \"{namespace}\""),
-        ),
-    )
-    .unwrap();
-    let tracker_config = ProcessConfig::load(&tracker_config_path).unwrap();
+    let cell = shipped_config_path().with_file_name("cells/sim-a465.toml");
+    let overrides = vservo_runtime::Overrides {
+        cell: Some(cell.clone()),
+        set: vec![vservo_runtime::config_file::Override::new(
+            "service.namespace",
+            namespace.as_str(),
+        )],
+    };
+    let tracker_config = ProcessConfig::load(shipped_config_path(), &overrides).unwrap();
     let truths = record(&scratch.join("frames"), &tracker_config);
     let camera_config_path = scratch.join("camera.toml");
     std::fs::write(
         &camera_config_path,
         format!(
             r#"
+cell = {cell:?}
+
 [service]
 namespace = "{namespace}"
 wait_for_subscribers = 1
@@ -143,7 +143,11 @@ directory = "frames"
     let mut tracker = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_vservo-tracker"))
             .arg("--config")
-            .arg(&tracker_config_path)
+            .arg(shipped_config_path())
+            .arg("--namespace")
+            .arg(&namespace)
+            .arg("--cell")
+            .arg(&cell)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -273,6 +277,8 @@ fn a_bad_config_names_the_file_and_key() {
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-tracker"))
         .arg("--config")
         .arg(&path)
+        .arg("--cell")
+        .arg(shipped_config_path().with_file_name("cells/sim-a465.toml"))
         .output()
         .unwrap();
     assert!(!output.status.success());

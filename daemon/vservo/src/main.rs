@@ -40,13 +40,17 @@ enum Command {
         /// The launcher configuration.
         #[arg(long, default_value = "config/vservo.toml")]
         config: PathBuf,
-        /// Also start the simulated cell (the `sim_only` processes) and use `sim_binary` and
-        /// `sim_config`.
+        /// Also start the simulated cell (the `sim_only` processes) and use `sim_binary`,
+        /// `sim_config` and `sim_cell`.
         #[arg(long)]
         sim: bool,
         /// iceoryx2 namespace for every process (overrides the file's `namespace`).
         #[arg(long)]
         namespace: Option<String>,
+        /// PROCESS.KEY=VALUE: a key of that process's configuration file; cell.KEY=VALUE: a
+        /// key of the cell description, for every process. Repeatable.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        set: Vec<vservo_runtime::config_file::Override>,
     },
     /// Bring up the simulated cell and run the chapter's sequence (general motion and the
     /// retreat case under PBVS, IBVS and HVS, a moving target), measured on ground truth;
@@ -68,6 +72,7 @@ fn main() -> ExitCode {
             config,
             sim,
             namespace,
+            set,
         } => {
             vservo_runtime::shell::init_logging();
             match up(
@@ -76,6 +81,7 @@ fn main() -> ExitCode {
                     sim,
                     namespace,
                     bin_dir: None,
+                    set,
                 },
             ) {
                 Ok(()) => ExitCode::SUCCESS,

@@ -134,7 +134,7 @@ fn stops_every_process_in_reverse_order_on(stop_signal: i32, tag: &str) {
     let bench = Bench::new(
         tag,
         &[
-            ("cell", "never", ""),
+            ("plant", "never", ""),
             ("joints", "never", ""),
             ("camera", "on-failure", ""),
         ],
@@ -145,7 +145,7 @@ fn stops_every_process_in_reverse_order_on(stop_signal: i32, tag: &str) {
     signal(&up, stop_signal);
     let (code, stdout, stderr) = finish(up);
     assert_eq!(code, Some(0), "{stderr}");
-    for name in ["cell", "joints", "camera"] {
+    for name in ["plant", "joints", "camera"] {
         assert!(
             stdout.contains(&format!("[{name}] {name} up in {}", bench.namespace)),
             "{stdout}"
@@ -161,7 +161,7 @@ fn stops_every_process_in_reverse_order_on(stop_signal: i32, tag: &str) {
         .filter(|e| e.starts_with("stop "))
         .map(|e| e.split(' ').nth(1).unwrap_or_default().to_owned())
         .collect();
-    assert_eq!(stops, ["camera", "joints", "cell"]);
+    assert_eq!(stops, ["camera", "joints", "plant"]);
     assert!(bench.pids().iter().all(|&pid| !alive(pid)));
 }
 

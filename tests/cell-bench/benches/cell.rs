@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use vservo_cell_bench::cell_config::{self, CellConfigError, Overrides};
+use vservo_cell_bench::cell_config::{self, Overrides};
 use vservo_cell_bench::cpu::{self, CpuError, CpuTicks};
 use vservo_cell_bench::record::{PROBE_LATE_NS, Recorder};
 use vservo_cell_bench::report::{self, ProcessCpu, RunReport};
@@ -55,8 +55,6 @@ enum BenchError {
     Usage(String),
     #[error("release binaries missing in {dir:?}: {missing}; build them first: {BUILD_COMMAND}")]
     BinariesMissing { dir: PathBuf, missing: String },
-    #[error(transparent)]
-    CellConfig(#[from] CellConfigError),
     #[error(transparent)]
     Config(#[from] vservo_runtime::ConfigFileError),
     #[error(transparent)]
@@ -334,7 +332,6 @@ fn run_once(
     priorities: &[(&str, u32)],
 ) -> Result<RunReport, BenchError> {
     let namespace = format!("cellbench{}{tag}", std::process::id());
-    let temp = std::env::temp_dir().join(format!("vservo-cell-bench-{namespace}"));
     let overrides = Overrides {
         bus: namespace.clone(),
         priorities: priorities
@@ -342,20 +339,20 @@ fn run_once(
             .map(|(name, priority)| ((*name).to_owned(), *priority))
             .collect(),
     };
-    let vservo_toml = cell_config::prepare(
+    measure(
+        label,
         &workspace_root().join("config/vservo.toml"),
-        &temp,
+        &namespace,
         &overrides,
-    )?;
-    let result = measure(label, &vservo_toml, &namespace, options);
-    let _ = std::fs::remove_dir_all(&temp);
-    result
+        options,
+    )
 }
 
 fn measure(
     label: &str,
     vservo_toml: &Path,
     namespace: &str,
+    overrides: &Overrides,
     options: &Options,
 ) -> Result<RunReport, BenchError> {
     let config = LauncherConfig::load(vservo_toml)?;
@@ -365,6 +362,7 @@ fn measure(
             sim: true,
             namespace: Some(namespace.to_owned()),
             bin_dir: Some(release_dir()),
+            set: cell_config::overrides(&config, overrides)?,
         },
     )?;
     eprintln!("cell-bench [{label}]: starting the simulated cell in namespace {namespace}");

@@ -5,8 +5,8 @@
 //!
 //! The library holds the parts with logic of their own, each tested on synthetic data:
 //! [`stats`] (percentiles), [`record`] (matching the streams per frame and counting what was
-//! lost), [`cpu`] (`/proc/<pid>/stat`), [`cell_config`] (the temporary copy of `config/` with a
-//! private bus and optional SCHED_FIFO priorities) and [`report`] (the tables). The bench
+//! lost), [`cpu`] (`/proc/<pid>/stat`), [`cell_config`] (the overrides of the shipped configuration:
+//! a private bus and optional SCHED_FIFO priorities) and [`report`] (the tables). The bench
 //! target `benches/cell.rs` runs them against the live cell.
 
 pub mod cell_config;

@@ -6,18 +6,18 @@
 //! functions ([`analysis`]) turn the records into the figures the tests assert on.
 
 pub mod analysis;
-mod files;
 mod recorder;
 pub mod scenarios;
+mod settings;
 
-pub use files::{CellBus, CellFiles, CellSetup};
 pub use recorder::{FrameSample, Record, Recorder, SetpointSample, StateSample, TruthSample};
+pub use settings::{CellBus, CellSettings, CellSetup, realtime_by_default};
 
 use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use vservo_launcher::{LaunchError, LauncherConfig, Plan, Stack, StopFlag, StopReport, UpOptions};
+use vservo_launcher::{LaunchError, Plan, Stack, StopFlag, StopReport, UpOptions};
 
 /// Everything that can go wrong while setting up or driving a cell.
 #[derive(Debug, thiserror::Error)]
@@ -126,49 +126,48 @@ impl Drop for CellSlot {
     }
 }
 
-/// A running simulated cell with its recorder. Dropping it stops the processes and removes
-/// its files.
+/// A running simulated cell with its recorder. Dropping it stops the processes.
 pub struct Cell {
     // Field order is drop order: the recorder's node goes before the stack's processes.
     recorder: Recorder,
     stack: Option<Stack>,
-    files: CellFiles,
+    settings: CellSettings,
     started: Instant,
     _slot: CellSlot,
 }
 
 impl Cell {
-    /// Writes the per-test configuration, starts every process (returns once each is ready)
-    /// and starts recording.
+    /// Starts every process with the test's overrides on the shipped configuration
+    /// (returns once each is ready) and starts recording.
     pub fn up(setup: &CellSetup) -> Result<Self, HarnessError> {
         let slot = CellSlot::acquire();
-        let files = CellFiles::write(setup)?;
-        let config = LauncherConfig::load(&files.vservo_toml)?;
+        let settings = CellSettings::new(setup)?;
         let plan = Plan::new(
-            &config,
+            &settings.launcher,
             &UpOptions {
                 sim: true,
-                namespace: Some(files.namespace.clone()),
-                bin_dir: Some(files.bin_dir.clone()),
+                namespace: Some(settings.namespace.clone()),
+                bin_dir: Some(settings.bin_dir.clone()),
+                set: settings.set.clone(),
             },
         )?;
         let stack = vservo_launcher::start(plan, StopFlag::new())?;
-        let recorder = Recorder::start(&files.namespace)?;
+        let recorder = Recorder::start(&settings.namespace)?;
         Ok(Self {
             recorder,
             stack: Some(stack),
-            files,
+            settings,
             started: Instant::now(),
             _slot: slot,
         })
     }
 
     pub fn namespace(&self) -> &str {
-        &self.files.namespace
+        &self.settings.namespace
     }
 
-    pub fn files(&self) -> &CellFiles {
-        &self.files
+    pub fn settings(&self) -> &CellSettings {
+        &self.settings
     }
 
     /// When the stack was up.

@@ -43,7 +43,7 @@ impl Cell {
         what: &str,
     ) -> Result<Settled, HarnessError> {
         let goal_pose = pose(goal);
-        let hold = HOLD.mul_f64(self.files().time_scale);
+        let hold = HOLD.mul_f64(self.settings().time_scale);
         let result = self.wait_for(what, timeout, |record| {
             let truths = record.truths_since(since);
             let after = settle_time(truths, &goal_pose, &CONVERGED, hold)?;
@@ -137,7 +137,7 @@ pub struct Convergence {
 /// `start --law LAW` (retried until the controller accepts it) and the convergence to the
 /// controller's start-up goal.
 pub fn servo_under(cell: &Cell, law: &str, timeout: Duration) -> Result<Convergence, HarnessError> {
-    let goal = cell.files().goal;
+    let goal = cell.settings().goal;
     let started = Instant::now();
     cell.ctl_until_accepted(&["start", "--law", law], START_PATIENCE.max(timeout))?;
     let settled = cell.converge(&goal, started, timeout, &format!("{law} convergence"))?;
@@ -163,13 +163,13 @@ pub fn retarget_mid_run(
     timeout: Duration,
     before_retarget: impl FnOnce(),
 ) -> Result<Retarget, HarnessError> {
-    let first_goal = pose(&cell.files().goal);
+    let first_goal = pose(&cell.settings().goal);
     let started = Instant::now();
     cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
-    let scale = cell.files().time_scale;
+    let scale = cell.settings().time_scale;
     cell.wait_for_motion(started, 0.05 / scale, timeout)?;
     cell.wait_cycles(
-        (0.2 * scale * cell.files().rate_hz).ceil() as usize,
+        (0.2 * scale * cell.settings().rate_hz).ceil() as usize,
         timeout,
     )?;
     let at_retarget = {
@@ -264,14 +264,14 @@ pub fn kill_and_restart(
     timeout: Duration,
     mut mark: impl FnMut(KillEvent),
 ) -> Result<KillAndRestart, HarnessError> {
-    let goal = cell.files().goal;
-    let joints = cell.files().joints_config()?;
+    let goal = cell.settings().goal;
+    let joints = cell.settings().joints_config();
     let stale_cycles = u64::from(joints.stream.stale_cycles);
     let stop_cycles = stale_cycles + joints.cycles_for_ms(joints.stream.stop_after_ms);
     let max_velocity: Vec<f64> = joints.joints.iter().map(|j| j.max_velocity).collect();
     let started = Instant::now();
     cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
-    cell.wait_for_motion(started, 0.05 / cell.files().time_scale, timeout)?;
+    cell.wait_for_motion(started, 0.05 / cell.settings().time_scale, timeout)?;
     let restarts_before = cell.restarts(victim).unwrap_or(0);
     mark(KillEvent::Kill);
     let killed = Instant::now();

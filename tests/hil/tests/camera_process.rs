@@ -28,10 +28,15 @@ fn v4l2_frames_reach_a_subscriber_process() {
     std::fs::create_dir_all(&directory).unwrap();
     let namespace = format!("vservo-hil-{}", std::process::id());
     let config = directory.join("camera.toml");
+    // The cell's camera is 640×480: the device is captured at that size.
+    let cell =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/crs-a465.toml");
     std::fs::write(
         &config,
         format!(
             r#"
+cell = {cell:?}
+
 [service]
 namespace = "{namespace}"
 wait_for_subscribers = 1
@@ -42,8 +47,6 @@ stall_timeout_ms = 2000
 
 [v4l2]
 device = "{CAPTURE}"
-width = 640
-height = 480
 frames_per_second = 25
 formats = ["YUYV"]
 

@@ -395,7 +395,7 @@ fn on_vcan<T>(
     // its drops reported (`-d`: the log checks need every frame).
     let mut candump = CandumpLog::start(BUS_A, &["-r", "4194304", "-d"], &log_path).unwrap();
     let cell = Cell::up(&guest_setup(name, &binaries)).unwrap();
-    let joints = JointsConfig::load(&cell.files().joints_toml).unwrap();
+    let joints = cell.settings().joints_config();
     candump.mark(SERVO_MARKER).unwrap();
     let result = scenario(&cell, &mut candump);
     candump.mark(SERVO_END_MARKER).unwrap();
@@ -526,12 +526,12 @@ fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
     let period_s = 1.0 / rate_hz();
     let Some(((record, since, sent_ns, accepted_ns, accelerations), log, joints)) =
         on_vcan("vcan-stop", |cell, candump| {
-            let accelerations = cell.files().controller_max_acceleration().unwrap();
+            let accelerations = cell.settings().controller_max_acceleration();
             let since = Instant::now();
             cell.ctl_until_accepted(&["start", "--law", "pbvs"], converge_timeout())
                 .unwrap();
             // Fast: 0.1 rad/s at the shipped rate, slowed down like the whole motion.
-            cell.wait_for_motion(since, 0.1 / cell.files().time_scale, converge_timeout())
+            cell.wait_for_motion(since, 0.1 / cell.settings().time_scale, converge_timeout())
                 .unwrap();
             candump.mark(STOP_MARKER).unwrap();
             let sent_ns = vservo_messages::monotonic_now_ns();

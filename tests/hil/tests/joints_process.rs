@@ -36,39 +36,29 @@ fn binary(name: &str) -> PathBuf {
     path
 }
 
-/// crs-a255.toml with time-outs that survive TCG stalls (a wide TPDO window, long heartbeat
-/// consumer times and a stale limit of 300 ms, stop 1 s later), and the process file of
-/// `vservo-joints` naming it.
+/// The shipped A255 cell on the guest's bus with time-outs that survive TCG stalls (a wide
+/// TPDO window, long heartbeat consumer times and a stale limit of 300 ms, stop 1 s later) —
+/// a file `based_on` the shipped one, no copy — and the process file of `vservo-joints`
+/// naming it.
 fn write_config(directory: &Path) -> PathBuf {
-    let original = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/joints/crs-a255.toml");
-    let text = std::fs::read_to_string(&original).unwrap();
-    let mut replaced = text.clone();
-    for (from, to) in [
-        ("tpdo_window_ms = 5", "tpdo_window_ms = 1000".to_owned()),
-        (
-            "drive_consumer_ms = 150",
-            "drive_consumer_ms = 2000".to_owned(),
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/cells/crs-a255.toml");
+    std::fs::write(
+        directory.join("a255.toml"),
+        format!(
+            "based_on = {shipped:?}\n\
+             [bus]\ninterface = \"{BUS_A}\"\n\
+             [drives.timeouts]\ntpdo_window_ms = 1000\n\
+             [drives.heartbeat]\ndrive_consumer_ms = 2000\nmaster_consumer_ms = 2000\n\
+             [drives.stream]\nstale_cycles = {STALE_CYCLES}\nstop_after_ms = 1000\n"
         ),
-        (
-            "master_consumer_ms = 150",
-            "master_consumer_ms = 2000".to_owned(),
-        ),
-        ("stale_cycles = 5", format!("stale_cycles = {STALE_CYCLES}")),
-        ("stop_after_ms = 200", "stop_after_ms = 1000".to_owned()),
-    ] {
-        assert!(replaced.contains(from), "{original:?} has no `{from}`");
-        replaced = replaced.replace(from, &to);
-    }
-    std::fs::write(directory.join("a255.toml"), replaced).unwrap();
-    // The process file: the joints file relative to it, the bus, a namespace the test's
-    // --namespace overrides.
+    )
+    .unwrap();
+    // The process file: the cell relative to it, a namespace the test's --namespace
+    // overrides.
     let path = directory.join("joints.toml");
     std::fs::write(
         &path,
-        format!(
-            "joints = \"a255.toml\"\n[service]\nnamespace = \"overridden\"\n\
-             [bus]\ninterface = \"{BUS_A}\"\n"
-        ),
+        "cell = \"a255.toml\"\n[service]\nnamespace = \"overridden\"\n",
     )
     .unwrap();
     path
@@ -88,9 +78,8 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
     let mut controller = Controller::open("joints-test-controller", &namespace, PATIENCE);
     let mut children = Children::default();
     let mut drives = Command::new(binary("vservo-sim-drives"))
-        .arg("--joints")
+        .arg("--cell")
         .arg(directory.join("a255.toml"))
-        .args(["--interface", BUS_A])
         .stdout(Stdio::piped())
         .spawn()
         .expect("start vservo-sim-drives");

@@ -27,9 +27,9 @@ const PATIENCE: Duration = Duration::from_secs(20);
 
 pub fn config(name: &str, tpdo_window_ms: u64) -> JointsConfig {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../config/joints")
+        .join("../../config/cells")
         .join(name);
-    let mut config = JointsConfig::load(&path).unwrap();
+    let mut config = vservo_config::Cell::load(&path, &[]).unwrap().joints;
     // The TPDO window is wall time: generous so a loaded host (or a stalled TCG guest)
     // does not look like a missing TPDO. It is only waited for when a TPDO is missing.
     config.timeouts.tpdo_window_ms = tpdo_window_ms;

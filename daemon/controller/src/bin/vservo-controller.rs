@@ -1,7 +1,7 @@
 //! The servo-controller process: one law step per frame, joint set points and the commanded
 //! camera screw out, operator commands served, until SIGTERM/SIGINT.
 //!
-//!   vservo-controller --config config/controller.toml [--namespace NS]
+//!   vservo-controller --config config/controller.toml [--namespace NS] [--cell FILE] [--set KEY=VALUE]...
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -10,7 +10,9 @@ use clap::Parser;
 use vservo_controller::ControllerConfig;
 use vservo_controller::process::run;
 use vservo_messages::Shutdown;
-use vservo_runtime::shell::{error_chain, exit_report, init_logging, namespace_override};
+use vservo_runtime::shell::{
+    ConfigOptions, error_chain, exit_report, init_logging, namespace_override,
+};
 
 #[derive(Parser)]
 #[command(
@@ -24,11 +26,14 @@ struct Args {
     /// Service namespace; overrides `service.namespace` of the file.
     #[arg(long)]
     namespace: Option<String>,
+    #[command(flatten)]
+    options: ConfigOptions,
 }
 
 /// Loads the configuration (with the namespace override), then runs until SIGTERM/SIGINT.
 fn start(args: &Args) -> Result<impl std::fmt::Display, String> {
-    let mut config = ControllerConfig::load(&args.config).map_err(|error| error_chain(&error))?;
+    let mut config = ControllerConfig::load(&args.config, &args.options.overrides())
+        .map_err(|error| error_chain(&error))?;
     if let Some(namespace) = &args.namespace {
         config.namespace = namespace_override(namespace)?;
     }

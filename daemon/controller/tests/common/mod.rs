@@ -31,7 +31,8 @@ pub const SEED_GOAL: [f64; 6] = [0.5, -0.5, 35.0, -0.3, 0.3, 0.0];
 
 pub fn shipped_config() -> ControllerConfig {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/controller.toml");
-    ControllerConfig::load(path).expect("the shipped controller config is valid")
+    ControllerConfig::load(path, &Default::default())
+        .expect("the shipped controller config is valid")
 }
 
 pub fn joints(values: &[f64]) -> JointVector {

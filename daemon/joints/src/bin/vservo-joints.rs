@@ -3,7 +3,7 @@
 //! publishing joint states on iceoryx2, until SIGTERM/SIGINT (then a controlled stop,
 //! exit 0).
 //!
-//!   vservo-joints --config config/joints.toml [--namespace NS]
+//!   vservo-joints --config config/joints.toml [--namespace NS] [--cell FILE] [--set KEY=VALUE]...
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,7 +11,7 @@ use std::process::ExitCode;
 use clap::Parser;
 use vservo_joints::process::{ProcessConfig, RunStats, run};
 use vservo_messages::Shutdown;
-use vservo_runtime::shell::{error_chain, exit_report, init_logging};
+use vservo_runtime::shell::{ConfigOptions, error_chain, exit_report, init_logging};
 
 #[derive(Parser)]
 #[command(version, about = "Drive the joints over CANopen (vservo joint driver)")]
@@ -22,10 +22,13 @@ struct Args {
     /// iceoryx2 service namespace, overriding `[service] namespace`.
     #[arg(long)]
     namespace: Option<String>,
+    #[command(flatten)]
+    options: ConfigOptions,
 }
 
 fn start(args: &Args) -> Result<RunStats, String> {
-    let mut config = ProcessConfig::load(&args.config).map_err(|error| error_chain(&error))?;
+    let mut config = ProcessConfig::load(&args.config, &args.options.overrides())
+        .map_err(|error| error_chain(&error))?;
     if let Some(namespace) = &args.namespace {
         config
             .override_namespace(namespace)

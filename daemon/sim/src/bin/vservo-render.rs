@@ -1,9 +1,9 @@
 //! Renders a sequence of the rendered camera into the camera's `file` format (PGM frames +
 //! index.csv) with the ground truth in truth.csv, for the `file` source to replay:
 //!
-//!   vservo-render --scene config/sim-scene.toml --out recordings/drift \
+//!   vservo-render --cell config/cells/sim-a465.toml --out recordings/drift \
 //!       --from 0,0,30,0,0,0 --to 2,-1,28,0.1,0.1,0 --frames 200
-//!   vservo-render --scene config/sim-scene.toml --out recordings/path --poses poses.csv
+//!   vservo-render --cell config/cells/sim-a465.toml --out recordings/path --poses poses.csv
 //!   vservo-render --out recordings/seed --scenario config/scenarios/seed-general.toml
 
 use std::path::PathBuf;
@@ -25,9 +25,10 @@ use vservo_sim::scene::Scene;
     about = "Render a frame sequence with ground truth in the camera's file format"
 )]
 struct Args {
-    /// The scene file (camera model, holes, render settings; docs/camera.md).
-    #[arg(long, default_value = "config/sim-scene.toml")]
-    scene: PathBuf,
+    /// The cell description whose scene to render (its camera, the object's holes,
+    /// `[sim.render]`; docs/camera.md).
+    #[arg(long, default_value = "config/cells/sim-a465.toml")]
+    cell: PathBuf,
     /// The sequence directory to write (created; an existing index is replaced).
     #[arg(long)]
     out: PathBuf,
@@ -61,7 +62,9 @@ struct Args {
 #[derive(Debug, thiserror::Error)]
 enum RenderToolError {
     #[error(transparent)]
-    Scene(#[from] vservo_sim::ScenarioError),
+    Scene(#[from] vservo_config::ConfigFileError),
+    #[error(transparent)]
+    Scenario(#[from] vservo_sim::ScenarioError),
     #[error(transparent)]
     Record(#[from] RecordError),
     #[error("give a trajectory: --poses FILE, --scenario FILE, or --from and --to")]
@@ -80,7 +83,7 @@ fn parse_pose(text: &str) -> Result<[f64; 6], String> {
 }
 
 fn run(args: &Args) -> Result<usize, RenderToolError> {
-    let scene = Scene::load(&args.scene)?;
+    let scene = Scene::load(&args.cell)?;
     let mut rate = 100;
     let trajectory = match (&args.poses, &args.scenario, &args.from, &args.to) {
         (Some(path), _, _, _) => read_trajectory(path)?,

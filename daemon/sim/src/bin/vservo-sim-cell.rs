@@ -2,14 +2,16 @@
 //! (driven by `vservo-joints` like a real cell) and the ground truth (`sim/truth`) for the
 //! `sim` camera source, until SIGTERM/SIGINT (then exit 0). See docs/sim-cell.md.
 //!
-//!   vservo-sim-cell --config config/cell/sim-a465.toml
+//!   vservo-sim-cell --config config/sim-cell.toml [--namespace NS] [--cell FILE] [--set KEY=VALUE]...
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
 use vservo_messages::Shutdown;
-use vservo_runtime::shell::{error_chain, exit_report, init_logging, namespace_override};
+use vservo_runtime::shell::{
+    ConfigOptions, error_chain, exit_report, init_logging, namespace_override,
+};
 use vservo_sim::cell::{CellConfig, run};
 
 #[derive(Parser)]
@@ -18,27 +20,24 @@ use vservo_sim::cell::{CellConfig, run};
     about = "Simulated cell: CiA 402 amplifiers on a CAN bus and the ground truth of the scene"
 )]
 struct Args {
-    /// The cell configuration (see docs/sim-cell.md).
-    #[arg(long, default_value = "config/cell/sim-a465.toml")]
+    /// The process configuration (see docs/sim-cell.md).
+    #[arg(long, default_value = "config/sim-cell.toml")]
     config: PathBuf,
     /// iceoryx2 service namespace (overrides `service.namespace`).
     #[arg(long)]
     namespace: Option<String>,
-    /// CAN interface of the amplifiers (overrides `cell.interface`).
-    #[arg(long)]
-    interface: Option<String>,
+    #[command(flatten)]
+    options: ConfigOptions,
 }
 
 /// Loads the configuration (with the overrides), then runs until SIGTERM/SIGINT.
 fn start(args: Args) -> Result<impl std::fmt::Display, String> {
     // Before anything else, so a signal during start-up is a clean shutdown too.
     let shutdown = Shutdown::install().map_err(|error| error_chain(&error))?;
-    let mut config = CellConfig::load(&args.config).map_err(|error| error_chain(&error))?;
+    let mut config = CellConfig::load(&args.config, &args.options.overrides())
+        .map_err(|error| error_chain(&error))?;
     if let Some(namespace) = &args.namespace {
         config.namespace = namespace_override(namespace)?;
-    }
-    if let Some(interface) = args.interface {
-        config.interface = interface;
     }
     run(&config, &shutdown).map_err(|error| error_chain(&error))
 }

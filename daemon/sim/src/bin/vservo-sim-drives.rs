@@ -1,10 +1,11 @@
-//! The simulated amplifiers of a joints configuration on a CAN bus — a SocketCAN interface
+//! The simulated amplifiers of a cell's joint interface on a CAN bus — a SocketCAN interface
 //! (vcan0) or the shared-memory user-space bus (`user:<name>`) — one CiA 402 slave per joint,
-//! so that the master (`vservo-joints`) and the drives run as separate processes. Each joint powers on at the middle of its position limits.
-//! Runs until SIGTERM/SIGINT, then prints each drive's final position in rad.
+//! so that the master (`vservo-joints`) and the drives run as separate processes. Each joint
+//! powers on at the middle of its position limits. Runs until SIGTERM/SIGINT, then prints
+//! each drive's final position in rad.
 //!
-//!   vservo-sim-drives --joints config/joints/crs-a465.toml --interface vcan0
-//!   vservo-sim-drives --joints config/joints/crs-a465.toml --interface user:cell
+//!   vservo-sim-drives --cell config/cells/crs-a465.toml --interface vcan0
+//!   vservo-sim-drives --cell config/cells/crs-a255.toml --interface user:cell
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -14,20 +15,21 @@ use clap::Parser;
 use signal_hook::consts::{SIGINT, SIGTERM};
 use signal_hook::iterator::Signals;
 use vservo_can::open_transport;
+use vservo_config::Cell;
 use vservo_joints::clock::MonotonicClock;
-use vservo_joints::config::JointsConfig;
 use vservo_math::robot::JointLag;
 use vservo_sim::amplifier::cell::SimulatedJoints;
 
 #[derive(Parser)]
 #[command(version, about = "Simulated CiA 402 amplifiers on a CAN interface")]
 struct Args {
-    /// The joints configuration whose drives to simulate (see docs/joints.md).
-    #[arg(long, default_value = "config/joints/crs-a465.toml")]
-    joints: PathBuf,
-    /// SocketCAN interface (`vcan0`) or user-space bus (`user:<name>`).
-    #[arg(long, default_value = "vcan0")]
-    interface: String,
+    /// The cell description whose drives to simulate (docs/configuration.md).
+    #[arg(long, default_value = "config/cells/crs-a465.toml")]
+    cell: PathBuf,
+    /// SocketCAN interface (`vcan0`) or user-space bus (`user:<name>`), instead of the
+    /// cell's.
+    #[arg(long)]
+    interface: Option<String>,
     /// Time constant of each drive's first-order servo lag (s).
     #[arg(long, default_value_t = 0.02)]
     time_constant_s: f64,
@@ -47,8 +49,9 @@ fn main() -> ExitCode {
 fn run(args: &Args) -> Result<(), String> {
     // Before the drives power on, so a signal at any time ends them cleanly.
     let mut signals = Signals::new([SIGTERM, SIGINT]).map_err(|error| error.to_string())?;
-    let config = JointsConfig::load(&args.joints)
-        .map_err(|error| format!("{}: {error}", args.joints.display()))?;
+    let cell = Cell::load(&args.cell, &[]).map_err(|error| error.to_string())?;
+    let interface = args.interface.clone().unwrap_or(cell.interface);
+    let config = cell.joints;
     let servo = JointLag::new(args.time_constant_s)
         .map_err(|error| format!("--time-constant-s: {error}"))?;
     let initial: Vec<f64> = config
@@ -57,13 +60,13 @@ fn run(args: &Args) -> Result<(), String> {
         .map(|joint| 0.5 * (joint.lower + joint.upper))
         .collect();
     let drives = SimulatedJoints::spawn(&config, &initial, servo, Arc::new(MonotonicClock), || {
-        open_transport(&args.interface)
+        open_transport(&interface)
     })
-    .map_err(|error| format!("CAN interface {:?}: {error}", args.interface))?;
+    .map_err(|error| format!("CAN interface {interface:?}: {error}"))?;
     println!(
         "vservo-sim-drives: {} drives on {}",
         drives.amplifiers.len(),
-        args.interface
+        interface
     );
     signals.forever().next();
     let mut failures = Vec::new();

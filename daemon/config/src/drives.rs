@@ -1,27 +1,16 @@
-//! The joint configuration (`config/joints/*.toml`): the bus cycle, time-outs, heartbeats,
-//! the set-point stream and per joint its node id, scale, offset and limits. Validation
-//! names the joint and key of a bad value.
-
-use std::path::{Path, PathBuf};
+//! The joint interface of a cell (its `[drives]`): the bus cycle, time-outs, heartbeats, the
+//! set-point stream and per joint its amplifier's node id, scale and offset, with the joint's
+//! limits from the robot file. Validation names the joint and key of a bad value.
 
 use serde::Deserialize;
 
-use crate::MAX_JOINTS;
 use vservo_canopen::cob::MAX_NODE_ID;
+pub use vservo_math::robot::MAX_JOINTS;
 
-/// Why a configuration cannot be used.
-#[derive(Debug, thiserror::Error)]
+/// Why the drives' configuration cannot be used: the key (in the cell's `[drives]`, or of
+/// one `[[drives.joints]]`) and what is wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ConfigError {
-    #[error("{path}: {source}")]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    #[error("{path}: {source}")]
-    Parse {
-        path: PathBuf,
-        source: Box<toml::de::Error>,
-    },
     #[error("{key}: {problem}")]
     Cell { key: &'static str, problem: Problem },
     #[error("joint {joint:?}: {key}: {problem}")]
@@ -117,9 +106,36 @@ fn default_frame_synchronous() -> bool {
     true
 }
 
-/// One joint and its amplifier.
+/// One `[[drives.joints]]`: a joint's amplifier (its limits are the robot file's).
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
+pub struct DriveSection {
+    pub name: String,
+    pub node_id: u8,
+    /// Counts per radian; negative when the encoder counts against the joint direction.
+    pub counts_per_rad: f64,
+    /// Counts at joint angle zero.
+    pub offset_counts: i32,
+    /// rad/s².
+    pub max_acceleration: f64,
+    /// Largest |commanded − actual| (rad) tolerated for `following_error_timeout_ms`.
+    pub following_error_rad: f64,
+    pub following_error_timeout_ms: u16,
+}
+
+/// The cell's `[drives]` as written.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DrivesSection {
+    pub cycle_ms: u64,
+    pub timeouts: Timeouts,
+    pub heartbeat: Heartbeats,
+    pub stream: StreamConfig,
+    pub joints: Vec<DriveSection>,
+}
+
+/// One joint and its amplifier.
+#[derive(Clone, Debug, PartialEq)]
 pub struct JointConfig {
     pub name: String,
     pub node_id: u8,
@@ -211,8 +227,7 @@ impl JointConfig {
 }
 
 /// The whole joint interface.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct JointsConfig {
     pub name: String,
     pub cycle_ms: u64,
@@ -233,22 +248,38 @@ fn positive(key: &'static str, value: u64) -> Result<(), ConfigError> {
 }
 
 impl JointsConfig {
-    pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::parse(&text, path)
-    }
-
-    /// Parses and validates; `path` only names the source in errors.
-    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let config: Self = toml::from_str(text).map_err(|source| ConfigError::Parse {
-            path: path.to_owned(),
-            source: Box::new(source),
-        })?;
-        config.validate()?;
-        Ok(config)
+    /// The drives of `section` on joints with these limits (`(lower, upper, max_velocity)`,
+    /// base to tip; extra drives or joints are left for [`JointsConfig::validate`] to count).
+    pub fn new(name: &str, section: DrivesSection, limits: &[(f64, f64, f64)]) -> Self {
+        let joints = section
+            .joints
+            .into_iter()
+            .enumerate()
+            .map(|(i, drive)| {
+                let (lower, upper, max_velocity) =
+                    limits.get(i).copied().unwrap_or((0.0, 0.0, 0.0));
+                JointConfig {
+                    name: drive.name,
+                    node_id: drive.node_id,
+                    counts_per_rad: drive.counts_per_rad,
+                    offset_counts: drive.offset_counts,
+                    lower,
+                    upper,
+                    max_velocity,
+                    max_acceleration: drive.max_acceleration,
+                    following_error_rad: drive.following_error_rad,
+                    following_error_timeout_ms: drive.following_error_timeout_ms,
+                }
+            })
+            .collect();
+        Self {
+            name: name.to_owned(),
+            cycle_ms: section.cycle_ms,
+            timeouts: section.timeouts,
+            heartbeat: section.heartbeat,
+            stream: section.stream,
+            joints,
+        }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {

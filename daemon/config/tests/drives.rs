@@ -1,0 +1,144 @@
+//! The joint interface of the shipped cells, and a bad drive value named by its file, joint
+//! and key (the limits by the robot file's).
+
+use std::path::{Path, PathBuf};
+
+use vservo_config::Cell;
+use vservo_config::drives::{JointsConfig, Problem};
+
+fn cell(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../config/cells")
+        .join(name)
+}
+
+fn joints(name: &str, set: &[&str]) -> Result<JointsConfig, String> {
+    let overrides: Vec<_> = set.iter().map(|text| text.parse().unwrap()).collect();
+    Cell::load(&cell(name), &overrides)
+        .map(|cell| cell.joints)
+        .map_err(|error| error.to_string())
+}
+
+#[test]
+fn shipped_joint_interfaces_load() {
+    let a255 = joints("crs-a255.toml", &[]).unwrap();
+    assert_eq!(a255.joints.len(), 5);
+    let a465 = joints("crs-a465.toml", &[]).unwrap();
+    assert_eq!(a465.joints.len(), 6);
+    assert_eq!(a465.cycle_ms, 10);
+    let nodes: Vec<u8> = a465.joints.iter().map(|j| j.node_id).collect();
+    assert_eq!(nodes, [1, 2, 3, 4, 5, 6]);
+    let joint = &a465.joints[0];
+    assert_eq!(joint.to_counts(joint.to_rad(12345)), 12345);
+}
+
+#[test]
+fn bad_drive_values_name_the_joint_and_key() {
+    for (set, key, expected) in [
+        (
+            "drives.joints[4].node_id=2",
+            "drives.joints[4].node_id",
+            "also used by joint \"shoulder\"",
+        ),
+        (
+            "drives.joints[0].node_id=200",
+            "drives.joints[0].node_id",
+            "outside 1..=127",
+        ),
+        (
+            "drives.joints[1].counts_per_rad=1e12",
+            "drives.joints[1].counts_per_rad",
+            "32-bit",
+        ),
+        (
+            "drives.joints[4].counts_per_rad=nan",
+            "drives.joints[4].counts_per_rad",
+            "finite",
+        ),
+        (
+            "drives.joints[0].max_acceleration=0.0",
+            "drives.joints[0].max_acceleration",
+            "greater than zero",
+        ),
+    ] {
+        let error = joints("crs-a255.toml", &[set]).unwrap_err();
+        assert!(
+            error.contains(key) && error.contains(expected) && error.contains(set),
+            "{set}: {error}"
+        );
+    }
+}
+
+#[test]
+fn a_bad_limit_names_the_robot_file() {
+    let dir = std::env::temp_dir().join(format!("vservo-config-drives-{}", std::process::id()));
+    std::fs::create_dir_all(dir.join("cells")).unwrap();
+    std::fs::create_dir_all(dir.join("robots")).unwrap();
+    let robot = std::fs::read_to_string(cell("../robots/crs-a255.toml")).unwrap();
+    let broken = robot.replacen("max_velocity = 3.67", "max_velocity = -1.0", 3);
+    std::fs::write(dir.join("robots/crs-a255.toml"), broken).unwrap();
+    for name in ["crs-a255.toml", "crs-a465.toml"] {
+        std::fs::copy(cell(name), dir.join("cells").join(name)).unwrap();
+    }
+    std::fs::copy(
+        cell("../robots/crs-a465.toml"),
+        dir.join("robots/crs-a465.toml"),
+    )
+    .unwrap();
+    let error = Cell::load(&dir.join("cells/crs-a255.toml"), &[])
+        .unwrap_err()
+        .to_string();
+    std::fs::remove_dir_all(&dir).unwrap();
+    assert!(
+        error.contains("robots/crs-a255.toml") && error.contains("max_velocity"),
+        "{error}"
+    );
+}
+
+#[test]
+fn bad_bus_values_name_the_key() {
+    for (set, expected) in [
+        ("drives.cycle_ms=0", "drives.cycle_ms"),
+        (
+            "drives.heartbeat.drive_consumer_ms=40",
+            "drives.heartbeat.drive_consumer_ms",
+        ),
+        ("drives.stream.stale_cycles=0", "drives.stream.stale_cycles"),
+        (
+            "drives.stream.fallback_grace_us=10001",
+            "drives.stream.fallback_grace_us",
+        ),
+        (
+            "drives.stream.min_sync_spacing_us=0",
+            "drives.stream.min_sync_spacing_us",
+        ),
+        (
+            "drives.stream.min_sync_spacing_us=20000",
+            "drives.stream.min_sync_spacing_us",
+        ),
+        (
+            "drives.heartbeat.master_node_id=1",
+            "drives.joints[0].node_id",
+        ),
+        ("drives.stream.speed=3", "drives.stream.speed"),
+    ] {
+        let error = joints("crs-a255.toml", &[set]).unwrap_err();
+        assert!(error.contains(expected), "{set}: {error}");
+    }
+    assert_eq!(
+        Problem::NotPositive(0.0).to_string(),
+        "0 must be greater than zero"
+    );
+}
+
+#[test]
+fn frame_synchronous_keys_default_to_fractions_of_the_cycle() {
+    let mut config = joints("crs-a255.toml", &[]).unwrap();
+    config.stream.fallback_grace_us = None;
+    config.stream.min_sync_spacing_us = None;
+    assert!(config.stream.frame_synchronous);
+    assert_eq!(config.fallback_grace_ns(), config.cycle_ns() / 4);
+    assert_eq!(config.min_sync_spacing_ns(), config.cycle_ns() / 2);
+    let configured = joints("crs-a255.toml", &["drives.stream.min_sync_spacing_us=3000"]).unwrap();
+    assert_eq!(configured.min_sync_spacing_ns(), 3_000_000);
+}
