@@ -185,14 +185,7 @@ impl DriverConfig {
         let invalid = |key: &str, problem: String| document.invalid(key, problem);
         let base = document.path().parent().unwrap_or(Path::new("."));
 
-        if let Some(problem) =
-            vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
-        {
-            return Err(invalid("service.namespace", problem));
-        }
-        if raw.service.node_name.is_empty() {
-            return Err(invalid("service.node_name", "must not be empty".into()));
-        }
+        document.check_service(&raw.service.namespace, &raw.service.node_name)?;
         if raw.source.stall_timeout_ms == 0 {
             return Err(invalid(
                 "source.stall_timeout_ms",

@@ -303,6 +303,18 @@ impl Document {
         })
     }
 
+    /// Checks a process's `[service]` keys: `namespace` (it prefixes every iceoryx2 service
+    /// name) and `node_name`.
+    pub fn check_service(&self, namespace: &str, node_name: &str) -> Result<(), ConfigFileError> {
+        if let Some(problem) = namespace_problem(namespace) {
+            return Err(self.invalid("service.namespace", problem));
+        }
+        if node_name.is_empty() {
+            return Err(self.invalid("service.node_name", "must not be empty"));
+        }
+        Ok(())
+    }
+
     /// A value at `key` that deserialized but is not acceptable: the error names the layer
     /// that set it (or, for a key not set anywhere, the file), and the line.
     pub fn invalid(&self, key: &str, problem: impl Into<String>) -> ConfigFileError {

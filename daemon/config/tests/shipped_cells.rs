@@ -154,3 +154,71 @@ fn overrides_change_a_cell_without_a_copy() {
         "{error}"
     );
 }
+
+/// Where each key of the physical cell is written in `config/` (the offline scenarios, which
+/// describe experiments with cameras of their own, aside): every such key in one file only.
+#[test]
+fn every_value_of_the_physical_cell_is_written_once() {
+    let mut files = Vec::new();
+    let mut stack = vec![config_dir()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                if !path.ends_with("scenarios") {
+                    stack.push(path);
+                }
+            } else if path.extension().is_some_and(|e| e == "toml") {
+                files.push(path);
+            }
+        }
+    }
+    let written_in = |key: &str| -> Vec<String> {
+        let mut found: Vec<String> = files
+            .iter()
+            .filter(|path| {
+                std::fs::read_to_string(path).unwrap().lines().any(|line| {
+                    let line = line.trim_start();
+                    line.starts_with(&format!("{key} =")) || line == format!("[{key}]")
+                })
+            })
+            .map(|path| {
+                path.strip_prefix(config_dir())
+                    .unwrap()
+                    .display()
+                    .to_string()
+            })
+            .collect();
+        found.sort();
+        found
+    };
+    for key in [
+        "focal_length",
+        "pixel_pitch",
+        "resolution",
+        "principal_point",
+        "distortion",
+        "hand_eye",
+        "cycle_ms",
+    ] {
+        assert_eq!(written_in(key), ["cells/crs-a465.toml"], "{key}");
+    }
+    // Limits: each robot's own file.
+    for key in ["lower", "upper", "max_velocity"] {
+        assert_eq!(
+            written_in(key),
+            ["robots/crs-a255.toml", "robots/crs-a465.toml"],
+            "{key}"
+        );
+    }
+    // The amplifiers: each arm's cell.
+    assert_eq!(
+        written_in("counts_per_rad"),
+        ["cells/crs-a255.toml", "cells/crs-a465.toml"]
+    );
+    // The bus: the real cell's, and the simulated cell's own.
+    assert_eq!(
+        written_in("interface"),
+        ["cells/crs-a465.toml", "cells/sim-a465.toml"]
+    );
+}

@@ -232,14 +232,7 @@ impl ControllerConfig {
                 Err(invalid(key, "must be a positive number".into()))
             }
         };
-        if let Some(problem) =
-            vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
-        {
-            return Err(invalid("service.namespace", problem));
-        }
-        if raw.service.node_name.is_empty() {
-            return Err(invalid("service.node_name", "must not be empty".into()));
-        }
+        document.check_service(&raw.service.namespace, &raw.service.node_name)?;
         positive("loop.period_s", raw.loop_.period_s)?;
         if raw.loop_.stale_periods < 2 {
             return Err(invalid("loop.stale_periods", "must be at least 2".into()));

@@ -73,11 +73,7 @@ impl ProcessConfig {
             cell,
         } = file;
         let invalid = |key: &str, problem: String| document.invalid(key, problem);
-        check_namespace(&raw.service.namespace)
-            .map_err(|problem| invalid("service.namespace", problem))?;
-        if raw.service.node_name.is_empty() {
-            return Err(invalid("service.node_name", "must not be empty".into()).into());
-        }
+        document.check_service(&raw.service.namespace, &raw.service.node_name)?;
         raw.realtime
             .check()
             .map_err(|(key, problem)| invalid(key, problem))?;

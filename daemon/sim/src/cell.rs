@@ -121,16 +121,7 @@ impl CellConfig {
             file: raw,
             cell,
         } = file;
-        if let Some(problem) =
-            vservo_runtime::config_file::namespace_problem(&raw.service.namespace)
-        {
-            return Err(document.invalid("service.namespace", problem).into());
-        }
-        if raw.service.node_name.is_empty() {
-            return Err(document
-                .invalid("service.node_name", "must not be empty")
-                .into());
-        }
+        document.check_service(&raw.service.namespace, &raw.service.node_name)?;
         if let Err((key, problem)) = raw.realtime.check() {
             return Err(document.invalid(key, problem).into());
         }

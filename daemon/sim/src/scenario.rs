@@ -8,23 +8,15 @@ use nalgebra::{Point3, Vector3, Vector6};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use vservo_math::MAX_FEATURES;
-use vservo_math::camera::{Camera, Distortion, Intrinsics};
+use vservo_math::camera::Camera;
 use vservo_math::ekf::EkfConfig;
 use vservo_math::hvs::HvsConfig;
 use vservo_math::ibvs::IbvsConfig;
 use vservo_math::pbvs::PbvsConfig;
 use vservo_math::servo::{LawKind, LawSettings};
 
-#[derive(Clone, Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraSection {
-    pub focal_length: f64,
-    pub pixel_pitch: [f64; 2],
-    pub resolution: [u32; 2],
-    pub principal_point: [f64; 2],
-    /// K1, K2, P1, P2.
-    pub distortion: [f64; 4],
-}
+/// `[camera]`: as a cell description's, checked by the same rules.
+pub use vservo_config::cell::CameraSection;
 
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -133,21 +125,10 @@ impl Scenario {
         };
         positive("rate_hz", file.rate_hz)?;
         positive("duration_s", file.duration_s)?;
-        positive("camera.focal_length", file.camera.focal_length)?;
-        positive("camera.pixel_pitch[0]", file.camera.pixel_pitch[0])?;
-        positive("camera.pixel_pitch[1]", file.camera.pixel_pitch[1])?;
-        if file.camera.resolution.contains(&0) {
-            return Err(invalid(
-                "camera.resolution",
-                "width and height must be at least 1".into(),
-            ));
-        }
-        if !file.camera.distortion.iter().all(|c| c.is_finite()) {
-            return Err(invalid(
-                "camera.distortion",
-                "coefficients must be finite".into(),
-            ));
-        }
+        let camera = file
+            .camera
+            .check()
+            .map_err(|(key, problem)| invalid(&format!("camera.{key}"), problem))?;
         let n = file.object.points.len();
         if !(4..=MAX_FEATURES).contains(&n) {
             return Err(invalid(
@@ -212,15 +193,6 @@ impl Scenario {
                 "the free robot has no joints".into(),
             ));
         }
-        let camera = Camera::new(
-            Intrinsics {
-                focal_length: file.camera.focal_length,
-                pixel_pitch: file.camera.pixel_pitch,
-                resolution: file.camera.resolution,
-                principal_point: file.camera.principal_point,
-            },
-            Distortion::from_array(file.camera.distortion),
-        );
         let model = file
             .object
             .points
