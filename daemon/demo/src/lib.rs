@@ -45,6 +45,8 @@ pub struct DemoOptions {
     pub namespace: Option<String>,
     /// Build the stack's binaries through cargo when run by cargo.
     pub build: bool,
+    /// Every process at its SCHED_FIFO priority, as on the cell PC, where permitted.
+    pub realtime: bool,
 }
 
 /// Why the demo could not run to its end.
@@ -320,11 +322,13 @@ impl Demo {
         Ok(())
     }
 
-    /// Starts the stack with the cell's copies in `<out>/run-config/<tag>` and waits until
-    /// the tracker tracks.
+    /// Starts the stack with the run's overrides (recorded in `<out>/run-config/<tag>`), as
+    /// on the cell PC — each process at its SCHED_FIFO priority — where this process may give
+    /// them that, and waits until the tracker tracks.
     fn bring_up(&mut self, tag: &str, velocity: Option<[f64; 3]>) -> Result<Running, DemoError> {
         let dir = self.options.out.join("run-config").join(tag);
         let set = configs::overrides(&self.config, &dir, &self.namespace, velocity)?;
+        let realtime = self.options.realtime && configs::realtime_permitted(&self.config);
         let plan = Plan::new(
             &self.config,
             &UpOptions {
@@ -332,6 +336,7 @@ impl Demo {
                 namespace: Some(self.namespace.clone()),
                 bin_dir: None,
                 set,
+                realtime,
             },
         )?;
         let what = match velocity {
@@ -341,8 +346,13 @@ impl Demo {
             ),
             None => "the simulated cell".to_owned(),
         };
+        let scheduling = match (realtime, self.options.realtime) {
+            (true, _) => "SCHED_FIFO as on the cell PC",
+            (false, true) => "normal scheduling: SCHED_FIFO not permitted",
+            (false, false) => "normal scheduling",
+        };
         self.progress.say(&format!(
-            "starting {what} ({} processes, namespace {})",
+            "starting {what} ({} processes, {scheduling}, namespace {})",
             plan.processes.len(),
             self.namespace
         ));

@@ -29,6 +29,10 @@ struct Args {
     /// Do not build the stack's binaries through cargo, even when run by cargo.
     #[arg(long)]
     no_build: bool,
+    /// Keep every process at normal scheduling, even where SCHED_FIFO is permitted (it is
+    /// used there by default, as on the cell PC: `vservo up --realtime`).
+    #[arg(long)]
+    normal_scheduling: bool,
 }
 
 fn main() -> ExitCode {
@@ -46,6 +50,7 @@ fn main() -> ExitCode {
         quick: args.quick,
         namespace: args.namespace,
         build: !args.no_build,
+        realtime: !args.normal_scheduling,
     };
     match run(&options) {
         Ok(outcome) if outcome.failed.is_empty() => ExitCode::SUCCESS,

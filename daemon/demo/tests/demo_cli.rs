@@ -15,7 +15,15 @@ fn quick_demo_converges_and_writes_summary_csv_and_plots() {
     let _ = std::fs::remove_dir_all(&out);
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/vservo.toml");
     let output = Command::new(env!("CARGO_BIN_EXE_vservo-demo"))
-        .args(["--quick", "--no-build", "--namespace", &namespace])
+        // The test build's binaries: a debug camera cannot render at 100 Hz, and at SCHED_FIFO
+        // its rendering would starve the processes below it.
+        .args([
+            "--quick",
+            "--no-build",
+            "--normal-scheduling",
+            "--namespace",
+            &namespace,
+        ])
         .arg("--config")
         .arg(&config)
         .arg("--out")

@@ -44,6 +44,9 @@ struct ProcessEntry {
     ready_timeout_s: f64,
     #[serde(default = "default_stop_timeout")]
     stop_timeout_s: f64,
+    /// The SCHED_FIFO priority of the process on the cell PC (`vservo up --realtime`).
+    #[serde(default)]
+    realtime_priority: Option<u8>,
 }
 
 fn default_backoff() -> f64 {
@@ -113,6 +116,9 @@ pub struct ProcessSpec {
     pub ready_timeout: Duration,
     /// How long to wait after SIGTERM before SIGKILL.
     pub stop_timeout: Duration,
+    /// Its SCHED_FIFO priority on the cell PC: what `vservo up --realtime` sets as its
+    /// `realtime.priority` (the systemd units' `LimitRTPRIO=` allow exactly this).
+    pub realtime_priority: Option<u8>,
 }
 
 /// The checked contents of vservo.toml.
@@ -223,8 +229,18 @@ impl LauncherConfig {
                 Some(sim) => Some(binary_spec(sim, "sim_binary")?),
                 None => None,
             };
+            if let Some(priority) = entry.realtime_priority
+                && !(1..=99).contains(&priority)
+            {
+                return Err(ConfigFileError::invalid(
+                    path,
+                    key("realtime_priority"),
+                    "SCHED_FIFO priorities are 1..=99",
+                ));
+            }
             processes.push(ProcessSpec {
                 binary,
+                realtime_priority: entry.realtime_priority,
                 sim_binary,
                 config: base.join(&entry.config),
                 sim_config: entry.sim_config.map(|sim| base.join(sim)),

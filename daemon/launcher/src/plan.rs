@@ -23,6 +23,9 @@ pub struct UpOptions {
     /// `--set PROCESS.KEY=VALUE` (a key of that process's file) and `--set cell.KEY=VALUE`
     /// (of the cell description, for every process).
     pub set: Vec<Override>,
+    /// Every process at its `realtime_priority` (SCHED_FIFO), as on the cell PC: sets its
+    /// `realtime.priority` before `set` (which may still change it).
+    pub realtime: bool,
 }
 
 /// One process to start.
@@ -100,17 +103,20 @@ impl Plan {
                     });
                 }
             }
-            let set = options
-                .set
-                .iter()
-                .filter_map(|item| {
+            let realtime = spec
+                .realtime_priority
+                .filter(|_| options.realtime)
+                .map(|priority| Override::new("realtime.priority", i64::from(priority)));
+            let set = realtime
+                .into_iter()
+                .chain(options.set.iter().filter_map(|item| {
                     if item.strip_prefix(CELL_PREFIX).is_some() {
                         Some(item.clone())
                     } else {
                         item.strip_prefix(&spec.name)
                     }
-                })
-                .collect();
+                }))
+                .collect::<Vec<_>>();
             processes.push(PlannedProcess {
                 spec: spec.clone(),
                 executable,

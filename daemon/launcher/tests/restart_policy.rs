@@ -4,7 +4,8 @@
 //! `sim_binary`), every listed binary has a unit, and their policies agree: `never` is
 //! `Restart=no` (the joint driver, which fault-resets and re-enables the drives when it
 //! starts, and the simulated cell), `on-failure` is `Restart=on-failure` with `RestartSec=`
-//! equal to the backoff.
+//! equal to the backoff. Their SCHED_FIFO priorities agree too: each unit's `LimitRTPRIO=` is
+//! the process's `realtime_priority`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -128,6 +129,17 @@ fn every_unit_restarts_its_process_as_vservo_toml_says() {
                 unit.restart(),
                 process.name,
                 process.restart
+            ));
+        }
+        // The cell PC's SCHED_FIFO priority: vservo.toml's, allowed by the unit.
+        let limit = unit
+            .keys
+            .get("LimitRTPRIO")
+            .and_then(|v| v.parse::<u8>().ok());
+        if limit != process.realtime_priority {
+            problems.push(format!(
+                "systemd/{} has LimitRTPRIO={limit:?}, but config/vservo.toml process `{}` has realtime_priority = {:?}",
+                unit.name, process.name, process.realtime_priority
             ));
         }
         if let Some(backoff) = backoff

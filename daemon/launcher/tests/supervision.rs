@@ -480,6 +480,7 @@ fn sim_selects_the_sim_only_processes_their_sim_binary_and_sim_config() {
             namespace: Some("elsewhere".into()),
             bin_dir: None,
             set: Vec::new(),
+            realtime: false,
         },
     )
     .expect("plan");
@@ -498,7 +499,10 @@ fn the_cell_and_the_overrides_reach_each_process_and_unknown_ones_are_refused() 
     let text = format!(
         "namespace = \"{}\"\ncell = \"cells/real.toml\"\nsim_cell = \"cells/sim.toml\"\n\n{}\n{}",
         bench.namespace,
-        bench.entry("plant", "restart = \"never\"\nready_after_s = 0.0"),
+        bench.entry(
+            "plant",
+            "restart = \"never\"\nready_after_s = 0.0\nrealtime_priority = 85"
+        ),
         bench.entry("camera", "restart = \"never\"\nready_after_s = 0.0"),
     );
     let path = bench.dir.join("vservo.toml");

@@ -11,7 +11,7 @@ pub mod realtime;
 pub mod shell;
 pub mod supervision;
 
-pub use realtime::{RealtimeConfig, RealtimeReport, apply_realtime};
+pub use realtime::{RealtimeConfig, RealtimeReport, apply_realtime, sched_fifo_permitted};
 pub use supervision::{
     FAULT_INJECTION_BUILT, FAULT_INJECTION_ENV, Heartbeat, STALL_LOOP_ON_SIGUSR2, StatusLine,
     SupervisionError, Supervisor, Watchdog, notify_ready, notify_status, notify_stopping,

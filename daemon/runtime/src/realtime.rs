@@ -43,6 +43,21 @@ impl RealtimeConfig {
     }
 }
 
+/// Whether this process may make a thread SCHED_FIFO at `priority` (root, or an
+/// `RLIMIT_RTPRIO` that allows it): tried on a scratch thread, which then ends. For a
+/// launcher that asks its children for real-time priorities only where they will get them.
+pub fn sched_fifo_permitted(priority: u8) -> bool {
+    std::thread::spawn(move || {
+        let param = libc::sched_param {
+            sched_priority: libc::c_int::from(priority),
+        };
+        // SAFETY: changes the policy of this scratch thread only; `param` outlives the call.
+        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) == 0 }
+    })
+    .join()
+    .unwrap_or(false)
+}
+
 /// What was applied and what was refused, with the reason.
 #[derive(Debug, Default, Clone, PartialEq, Eq)]
 pub struct RealtimeReport {

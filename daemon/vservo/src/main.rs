@@ -51,6 +51,10 @@ enum Command {
         /// key of the cell description, for every process. Repeatable.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         set: Vec<vservo_runtime::config_file::Override>,
+        /// Every process at its `realtime_priority` of vservo.toml (SCHED_FIFO), as on the
+        /// cell PC.
+        #[arg(long)]
+        realtime: bool,
     },
     /// Bring up the simulated cell and run the chapter's sequence (general motion and the
     /// retreat case under PBVS, IBVS and HVS, a moving target), measured on ground truth;
@@ -73,6 +77,7 @@ fn main() -> ExitCode {
             sim,
             namespace,
             set,
+            realtime,
         } => {
             vservo_runtime::shell::init_logging();
             match up(
@@ -82,6 +87,7 @@ fn main() -> ExitCode {
                     namespace,
                     bin_dir: None,
                     set,
+                    realtime,
                 },
             ) {
                 Ok(()) => ExitCode::SUCCESS,

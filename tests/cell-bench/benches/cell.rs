@@ -46,8 +46,16 @@ const PERIOD_NS: u64 = 10_000_000;
 /// After the window, how long the bench keeps reading so the window's last set points can be
 /// seen applied.
 const GRACE: Duration = Duration::from_millis(300);
-/// SCHED_FIFO priorities of the real-time configuration: the cell PC's.
-const REALTIME_PRIORITIES: [(&str, u32); 5] = vservo_test_support::realtime::CELL_PC_PRIORITIES;
+/// SCHED_FIFO priorities of the real-time configuration: the cell PC's, each process's
+/// `realtime_priority` of vservo.toml.
+fn realtime_priorities() -> Result<Vec<(String, u32)>, BenchError> {
+    let launcher = LauncherConfig::load(&workspace_root().join("config/vservo.toml"))?;
+    Ok(launcher
+        .processes
+        .iter()
+        .filter_map(|p| Some((p.name.clone(), u32::from(p.realtime_priority?))))
+        .collect())
+}
 
 #[derive(Debug, thiserror::Error)]
 enum BenchError {
@@ -329,15 +337,12 @@ fn run_once(
     label: &str,
     tag: &str,
     options: &Options,
-    priorities: &[(&str, u32)],
+    priorities: &[(String, u32)],
 ) -> Result<RunReport, BenchError> {
     let namespace = format!("cellbench{}{tag}", std::process::id());
     let overrides = Overrides {
         bus: namespace.clone(),
-        priorities: priorities
-            .iter()
-            .map(|(name, priority)| ((*name).to_owned(), *priority))
-            .collect(),
+        priorities: priorities.to_vec(),
     };
     measure(
         label,
@@ -363,6 +368,7 @@ fn measure(
             namespace: Some(namespace.to_owned()),
             bin_dir: Some(release_dir()),
             set: cell_config::overrides(&config, overrides)?,
+            realtime: false,
         },
     )?;
     eprintln!("cell-bench [{label}]: starting the simulated cell in namespace {namespace}");
@@ -616,19 +622,19 @@ fn run() -> Result<(), BenchError> {
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
 
-    let cell_only: &[(&str, u32)] = if options.cell_realtime {
-        &REALTIME_PRIORITIES[..1]
+    let priorities = realtime_priorities()?;
+    let cell_only: Vec<(String, u32)> = if options.cell_realtime {
+        priorities
+            .iter()
+            .filter(|(name, _)| name == "sim-cell")
+            .cloned()
+            .collect()
     } else {
-        &[]
+        Vec::new()
     };
-    let mut runs = vec![run_once("normal scheduling", "n", &options, cell_only)?];
+    let mut runs = vec![run_once("normal scheduling", "n", &options, &cell_only)?];
     if options.realtime {
-        runs.push(run_once(
-            "SCHED_FIFO",
-            "rt",
-            &options,
-            &REALTIME_PRIORITIES,
-        )?);
+        runs.push(run_once("SCHED_FIFO", "rt", &options, &priorities)?);
     }
 
     let mut text = format!(

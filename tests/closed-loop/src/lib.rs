@@ -149,6 +149,7 @@ impl Cell {
                 namespace: Some(settings.namespace.clone()),
                 bin_dir: Some(settings.bin_dir.clone()),
                 set: settings.set.clone(),
+                realtime: settings.realtime,
             },
         )?;
         let stack = vservo_launcher::start(plan, StopFlag::new())?;

@@ -43,8 +43,8 @@ pub struct CellSetup<'a> {
     pub stall_tolerance: Option<Duration>,
     /// Where the process binaries are; `None`: [`crate::bin_dir`].
     pub bin_dir: Option<&'a Path>,
-    /// Every process at the cell PC's SCHED_FIFO priority
-    /// (`vservo_test_support::realtime::CELL_PC_PRIORITIES`) instead of the shipped normal
+    /// Every process at the cell PC's SCHED_FIFO priority (`vservo up --realtime`: each
+    /// process's `realtime_priority` of vservo.toml) instead of the shipped normal
     /// scheduling: the cell as deployed, so that a busy CPU tests vservo and not the normal
     /// scheduler's fairness towards the load. [`CellSetup::named`] asks for it where this
     /// process may use SCHED_FIFO, unless `VSERVO_CLOSED_LOOP_REALTIME=0`.
@@ -53,14 +53,17 @@ pub struct CellSetup<'a> {
 
 /// Whether [`CellSetup::named`] runs the cell at the cell PC's priorities.
 pub fn realtime_by_default() -> bool {
-    use vservo_test_support::realtime::{CELL_PC_PRIORITIES, sched_fifo_permitted};
-    let highest = CELL_PC_PRIORITIES
-        .iter()
-        .map(|(_, p)| *p)
-        .max()
-        .unwrap_or(1);
     std::env::var("VSERVO_CLOSED_LOOP_REALTIME").as_deref() != Ok("0")
-        && sched_fifo_permitted(highest)
+        && LauncherConfig::load(&workspace_root().join("config/vservo.toml"))
+            .ok()
+            .and_then(|launcher| {
+                launcher
+                    .processes
+                    .iter()
+                    .filter_map(|p| p.realtime_priority)
+                    .max()
+            })
+            .is_some_and(vservo_runtime::sched_fifo_permitted)
 }
 
 impl<'a> CellSetup<'a> {
@@ -103,6 +106,8 @@ pub struct CellSettings {
     pub max_acceleration: Vec<f64>,
     /// The joint interface as the joint driver reads it.
     pub joints: JointsConfig,
+    /// `vservo up --realtime`: every process at its `realtime_priority`.
+    pub realtime: bool,
 }
 
 fn toml_error(path: &Path, message: impl Into<String>) -> HarnessError {
@@ -183,7 +188,7 @@ impl CellSettings {
     ///   stopped the stream its death ended, as shipped (a 1 s restart back-off against a
     ///   stream stopped 250 ms after its last set point): the launcher's restart back-off is
     ///   at least the controller's stale time plus the stream's stale and stop time plus S;
-    /// - `realtime`: each process's `realtime.priority` at the cell PC's.
+    /// - `realtime`: `vservo up --realtime` (each process's `realtime_priority`).
     pub fn new(setup: &CellSetup) -> Result<Self, HarnessError> {
         let config = workspace_root().join("config");
         let unique = format!("clt-{}-{}", std::process::id(), setup.name);
@@ -387,18 +392,6 @@ impl CellSettings {
                 process.stop_timeout = process.stop_timeout.max(SLOW_STOP_TIMEOUT);
             }
         }
-        if setup.realtime {
-            for process in &launcher.processes {
-                if let Some(priority) =
-                    vservo_test_support::realtime::cell_pc_priority(&process.name)
-                {
-                    set.push(Override::new(
-                        &format!("{}.realtime.priority", process.name),
-                        i64::from(priority),
-                    ));
-                }
-            }
-        }
         let cell_set: Vec<Override> = set.iter().filter_map(|o| o.strip_prefix("cell")).collect();
         let joints = CellDescription::load(&cell_path, &cell_set)?.joints;
         Ok(Self {
@@ -413,6 +406,7 @@ impl CellSettings {
             bin_dir: setup.bin_dir.map_or_else(crate::bin_dir, Path::to_owned),
             max_acceleration,
             joints,
+            realtime: setup.realtime,
         })
     }
 
@@ -494,14 +488,7 @@ mod tests {
             Some(toml::Value::Float(0.125))
         );
         assert_eq!(settings.max_acceleration[0], 6.0 / 16.0);
-        assert_eq!(
-            value_of(&settings, "sim-cell.realtime.priority"),
-            Some(toml::Value::Integer(85))
-        );
-        assert_eq!(
-            value_of(&settings, "joints.realtime.priority"),
-            Some(toml::Value::Integer(80))
-        );
+        assert!(settings.realtime);
         let plan = vservo_launcher::Plan::new(
             &settings.launcher,
             &vservo_launcher::UpOptions {
@@ -509,6 +496,7 @@ mod tests {
                 namespace: Some(settings.namespace.clone()),
                 bin_dir: Some(std::env::temp_dir()),
                 set: settings.set.clone(),
+                realtime: settings.realtime,
             },
         );
         // The binaries are not needed for this test, only the keys: a missing binary is the

@@ -7,12 +7,10 @@
 //! - [`ScratchDir`]: a fresh temporary directory removed with its contents when dropped;
 //! - [`process`]: child processes a test starts — killed when the test ends however it ends
 //!   ([`KillOnDrop`], [`Children`]), signalled ([`signal`]), waited for with a time-out
-//!   ([`wait_for_exit`]);
-//! - [`realtime`]: the cell PC's SCHED_FIFO priorities and whether this process may use them.
+//!   ([`wait_for_exit`]).
 
 pub mod alloc;
 pub mod process;
-pub mod realtime;
 mod scratch;
 
 pub use alloc::{CountingAllocator, allocations, bytes_allocated, counting, counting_bytes};
