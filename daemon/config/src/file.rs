@@ -261,29 +261,9 @@ impl Document {
         &self.path
     }
 
-    /// The merged table.
-    pub fn table(&self) -> &toml::Table {
-        &self.table
-    }
-
     /// The whole document as `T`; an error names where the offending key was set.
     pub fn deserialize<T: DeserializeOwned>(&self) -> Result<T, ConfigFileError> {
         self.deserialize_value(toml::Value::Table(self.table.clone()), "")
-    }
-
-    /// The table at `key` (dotted) as `T`, `None` when the document has no such key.
-    pub fn deserialize_at<T: DeserializeOwned>(
-        &self,
-        key: &str,
-    ) -> Result<Option<T>, ConfigFileError> {
-        let mut value = toml::Value::Table(self.table.clone());
-        for segment in key.split('.') {
-            match value.as_table_mut().and_then(|t| t.remove(segment)) {
-                Some(inner) => value = inner,
-                None => return Ok(None),
-            }
-        }
-        self.deserialize_value(value, key).map(Some)
     }
 
     fn deserialize_value<T: DeserializeOwned>(

@@ -55,17 +55,6 @@ pub fn overrides(
     Ok(set)
 }
 
-/// Whether this process may run the cell at its `realtime_priority`s (SCHED_FIFO): root, or
-/// an `RLIMIT_RTPRIO` that allows the highest.
-pub fn realtime_permitted(config: &LauncherConfig) -> bool {
-    config
-        .processes
-        .iter()
-        .filter_map(|p| p.realtime_priority)
-        .max()
-        .is_some_and(vservo_runtime::sched_fifo_permitted)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -328,7 +328,7 @@ impl Demo {
     fn bring_up(&mut self, tag: &str, velocity: Option<[f64; 3]>) -> Result<Running, DemoError> {
         let dir = self.options.out.join("run-config").join(tag);
         let set = configs::overrides(&self.config, &dir, &self.namespace, velocity)?;
-        let realtime = self.options.realtime && configs::realtime_permitted(&self.config);
+        let realtime = self.options.realtime && self.config.realtime_permitted();
         let plan = Plan::new(
             &self.config,
             &UpOptions {

@@ -275,6 +275,17 @@ impl LauncherConfig {
 }
 
 impl LauncherConfig {
+    /// Whether this process may start the cell with `realtime: true` and have it honoured:
+    /// SCHED_FIFO at the highest `realtime_priority` is permitted (root, or an
+    /// `RLIMIT_RTPRIO` that allows it); `false` when no process has a priority.
+    pub fn realtime_permitted(&self) -> bool {
+        self.processes
+            .iter()
+            .filter_map(|p| p.realtime_priority)
+            .max()
+            .is_some_and(vservo_runtime::sched_fifo_permitted)
+    }
+
     /// The cell description the processes get with or without `--sim`.
     pub fn cell_for(&self, sim: bool) -> Option<&Path> {
         match (&self.sim_cell, sim) {

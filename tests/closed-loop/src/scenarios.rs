@@ -265,7 +265,7 @@ pub fn kill_and_restart(
     mut mark: impl FnMut(KillEvent),
 ) -> Result<KillAndRestart, HarnessError> {
     let goal = cell.settings().goal;
-    let joints = cell.settings().joints_config();
+    let joints = cell.settings().joints.clone();
     let stale_cycles = u64::from(joints.stream.stale_cycles);
     let stop_cycles = stale_cycles + joints.cycles_for_ms(joints.stream.stop_after_ms);
     let max_velocity: Vec<f64> = joints.joints.iter().map(|j| j.max_velocity).collect();

@@ -55,15 +55,7 @@ pub struct CellSetup<'a> {
 pub fn realtime_by_default() -> bool {
     std::env::var("VSERVO_CLOSED_LOOP_REALTIME").as_deref() != Ok("0")
         && LauncherConfig::load(&workspace_root().join("config/vservo.toml"))
-            .ok()
-            .and_then(|launcher| {
-                launcher
-                    .processes
-                    .iter()
-                    .filter_map(|p| p.realtime_priority)
-                    .max()
-            })
-            .is_some_and(vservo_runtime::sched_fifo_permitted)
+            .is_ok_and(|launcher| launcher.realtime_permitted())
 }
 
 impl<'a> CellSetup<'a> {
@@ -408,16 +400,6 @@ impl CellSettings {
             joints,
             realtime: setup.realtime,
         })
-    }
-
-    /// The joint driver's configuration, as the overrides make it.
-    pub fn joints_config(&self) -> JointsConfig {
-        self.joints.clone()
-    }
-
-    /// The controller's `[safety] max_acceleration` (rad/s² per joint).
-    pub fn controller_max_acceleration(&self) -> Vec<f64> {
-        self.max_acceleration.clone()
     }
 }
 

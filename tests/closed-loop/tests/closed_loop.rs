@@ -87,7 +87,7 @@ fn a_retarget_mid_run_converges_to_the_new_goal() {
 #[test]
 fn stop_brings_the_arm_to_rest_without_overshoot() {
     let cell = Cell::up(&CellSetup::named("stop")).unwrap();
-    let accelerations = cell.settings().controller_max_acceleration();
+    let accelerations = cell.settings().max_acceleration.clone();
     let since = Instant::now();
     cell.ctl_until_accepted(&["start", "--law", "pbvs"], Duration::from_secs(10))
         .unwrap();
@@ -169,7 +169,7 @@ fn stop_brings_the_arm_to_rest_without_overshoot() {
 /// moves after the restart until `start`; then the cell converges.
 fn kill_while_servoing(victim: &str) {
     let cell = Cell::up(&CellSetup::named(&format!("kill-{victim}"))).unwrap();
-    let joints = cell.settings().joints_config();
+    let joints = cell.settings().joints.clone();
     // Quiet for 1.5 s after the restart.
     let quiet_cycles = 150;
     let run = scenarios::kill_and_restart(&cell, victim, quiet_cycles, CONVERGE_TIMEOUT, |_| {})

@@ -395,7 +395,7 @@ fn on_vcan<T>(
     // its drops reported (`-d`: the log checks need every frame).
     let mut candump = CandumpLog::start(BUS_A, &["-r", "4194304", "-d"], &log_path).unwrap();
     let cell = Cell::up(&guest_setup(name, &binaries)).unwrap();
-    let joints = cell.settings().joints_config();
+    let joints = cell.settings().joints.clone();
     candump.mark(SERVO_MARKER).unwrap();
     let result = scenario(&cell, &mut candump);
     candump.mark(SERVO_END_MARKER).unwrap();
@@ -526,7 +526,7 @@ fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
     let period_s = 1.0 / rate_hz();
     let Some(((record, since, sent_ns, accepted_ns, accelerations), log, joints)) =
         on_vcan("vcan-stop", |cell, candump| {
-            let accelerations = cell.settings().controller_max_acceleration();
+            let accelerations = cell.settings().max_acceleration.clone();
             let since = Instant::now();
             cell.ctl_until_accepted(&["start", "--law", "pbvs"], converge_timeout())
                 .unwrap();
