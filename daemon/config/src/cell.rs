@@ -6,7 +6,7 @@
 //! [bus]
 //! interface = "can0"                  # SocketCAN, or "user:<name>" (shared-memory bus)
 //! [drives]                            # the joint interface (crate::drives)
-//! cycle_ms = 10
+//! cycle_ms = 5
 //! [drives.timeouts] ...  [drives.heartbeat] ...  [drives.stream] ...
 //! [[drives.joints]]                   # one per robot joint, base to tip
 //! name = "waist"

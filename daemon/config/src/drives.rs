@@ -2,10 +2,15 @@
 //! set-point stream and per joint its amplifier's node id, scale and offset, with the joint's
 //! limits from the robot file. Validation names the joint and key of a bad value.
 
+use std::collections::BTreeMap;
+
 use serde::Deserialize;
 
 use vservo_canopen::cob::MAX_NODE_ID;
 pub use vservo_math::robot::MAX_JOINTS;
+
+/// The longest bus cycle: 0x60C2 holds the interpolation period as a u8 of milliseconds.
+pub const MAX_CYCLE_MS: u64 = 255;
 
 /// Why the drives' configuration cannot be used: the key (in the cell's `[drives]`, or of
 /// one `[[drives.joints]]`) and what is wrong.
@@ -40,6 +45,12 @@ pub enum Problem {
     CountsOverflow,
     #[error("must be longer than the drives' heartbeat producer time")]
     ConsumerNotAboveProducer,
+    #[error("no drive profile {0:?} in [drives.profiles]")]
+    UnknownProfile(String),
+    #[error("{bits} bits: an init SDO is 8, 16 or 32 bits")]
+    SdoBits { bits: u8 },
+    #[error("{value} does not fit {bits} bits")]
+    SdoValue { value: i64, bits: u8 },
 }
 
 /// Bring-up and cycle time-outs.
@@ -88,22 +99,59 @@ pub struct StreamConfig {
     pub stale_cycles: u32,
     /// Further time without a set point before a controlled stop that needs a resume.
     pub stop_after_ms: u64,
-    /// While the stream takes set points, a set point's arrival runs the cycle at once (SYNC
-    /// follows the camera) instead of waiting for the free-running timer; `false`: timer only.
-    #[serde(default = "default_frame_synchronous")]
-    pub frame_synchronous: bool,
-    /// How long after `last SYNC + cycle` the timer runs the cycle when no set point came
-    /// (µs; default a quarter cycle): covers the camera's jitter without a fallback cycle.
-    #[serde(default)]
-    pub fallback_grace_us: Option<u64>,
-    /// Two SYNCs are never closer (µs; default half a cycle): a burst of set points is merged
-    /// into one cycle, the freshest wins, so the drives' interpolation stays smooth.
-    #[serde(default)]
-    pub min_sync_spacing_us: Option<u64>,
 }
 
-fn default_frame_synchronous() -> bool {
-    true
+/// What one drive model needs at bring-up (`[drives.profiles.NAME]`, named by a joint's
+/// `profile`): the identity it must report, and the SDOs written after the PDOs.
+#[derive(Clone, Debug, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct DriveProfile {
+    /// 0x1018:1 the drive must report (absent: read and logged, not checked).
+    pub vendor_id: Option<u32>,
+    /// 0x1018:2 the drive must report (absent: not checked).
+    pub product_code: Option<u32>,
+    /// Written in this order after the PDO configuration, each read back and compared:
+    /// quick-stop deceleration (0x6085), brake timing, vendor objects.
+    #[serde(default)]
+    pub init: Vec<InitSdo>,
+}
+
+/// One SDO of a profile's `init` list.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InitSdo {
+    pub index: u16,
+    #[serde(default)]
+    pub sub: u8,
+    /// The object's size: 8, 16 or 32.
+    pub bits: u8,
+    /// Signed or unsigned, it must fit `bits` either way.
+    pub value: i64,
+    /// What it is, for the log and the error messages.
+    #[serde(default)]
+    pub name: String,
+}
+
+impl InitSdo {
+    /// The value's little-endian bytes, `bits` long.
+    pub fn bytes(&self) -> Vec<u8> {
+        self.value.to_le_bytes()[..usize::from(self.bits / 8)].to_vec()
+    }
+
+    fn validate(&self) -> Result<(), Problem> {
+        if !matches!(self.bits, 8 | 16 | 32) {
+            return Err(Problem::SdoBits { bits: self.bits });
+        }
+        let bits = u32::from(self.bits);
+        let fits = self.value >= -(1i64 << (bits - 1)) && self.value < (1i64 << bits);
+        if !fits {
+            return Err(Problem::SdoValue {
+                value: self.value,
+                bits: self.bits,
+            });
+        }
+        Ok(())
+    }
 }
 
 /// One `[[drives.joints]]`: a joint's amplifier (its limits are the robot file's).
@@ -112,6 +160,10 @@ fn default_frame_synchronous() -> bool {
 pub struct DriveSection {
     pub name: String,
     pub node_id: u8,
+    /// The `[drives.profiles]` entry of this drive's model (absent: the generic CiA 402
+    /// drive, no identity check, no init SDOs).
+    #[serde(default)]
+    pub profile: Option<String>,
     /// Counts per radian; negative when the encoder counts against the joint direction.
     pub counts_per_rad: f64,
     /// Counts at joint angle zero.
@@ -127,10 +179,15 @@ pub struct DriveSection {
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct DrivesSection {
+    /// The bus cycle: a SYNC every `cycle_ms` on an absolute-deadline timer, whatever the
+    /// camera does (1..=255; written to the drives' 0x60C2 and 0x1006).
     pub cycle_ms: u64,
     pub timeouts: Timeouts,
     pub heartbeat: Heartbeats,
     pub stream: StreamConfig,
+    /// Drive models by name (see [`DriveProfile`]).
+    #[serde(default)]
+    pub profiles: BTreeMap<String, DriveProfile>,
     pub joints: Vec<DriveSection>,
 }
 
@@ -139,6 +196,9 @@ pub struct DrivesSection {
 pub struct JointConfig {
     pub name: String,
     pub node_id: u8,
+    /// The drive model's profile name (`None`: generic) and the profile itself.
+    pub profile_name: Option<String>,
+    pub profile: DriveProfile,
     /// Counts per radian; negative when the encoder counts against the joint direction.
     pub counts_per_rad: f64,
     /// Counts at joint angle zero.
@@ -216,6 +276,10 @@ impl JointConfig {
         if self.lower >= self.upper {
             return Err(self.problem("lower", Problem::LowerNotBelowUpper));
         }
+        for sdo in &self.profile.init {
+            sdo.validate()
+                .map_err(|problem| self.problem("profile init", problem))?;
+        }
         for (key, value) in [("lower", self.lower), ("upper", self.upper)] {
             let counts = value * self.counts_per_rad + f64::from(self.offset_counts);
             if counts.abs() >= f64::from(i32::MAX) {
@@ -234,6 +298,7 @@ pub struct JointsConfig {
     pub timeouts: Timeouts,
     pub heartbeat: Heartbeats,
     pub stream: StreamConfig,
+    pub profiles: BTreeMap<String, DriveProfile>,
     pub joints: Vec<JointConfig>,
 }
 
@@ -251,6 +316,7 @@ impl JointsConfig {
     /// The drives of `section` on joints with these limits (`(lower, upper, max_velocity)`,
     /// base to tip; extra drives or joints are left for [`JointsConfig::validate`] to count).
     pub fn new(name: &str, section: DrivesSection, limits: &[(f64, f64, f64)]) -> Self {
+        let profiles = section.profiles;
         let joints = section
             .joints
             .into_iter()
@@ -258,9 +324,17 @@ impl JointsConfig {
             .map(|(i, drive)| {
                 let (lower, upper, max_velocity) =
                     limits.get(i).copied().unwrap_or((0.0, 0.0, 0.0));
+                let profile = drive
+                    .profile
+                    .as_ref()
+                    .and_then(|name| profiles.get(name))
+                    .cloned()
+                    .unwrap_or_default();
                 JointConfig {
                     name: drive.name,
                     node_id: drive.node_id,
+                    profile_name: drive.profile,
+                    profile,
                     counts_per_rad: drive.counts_per_rad,
                     offset_counts: drive.offset_counts,
                     lower,
@@ -278,12 +352,23 @@ impl JointsConfig {
             timeouts: section.timeouts,
             heartbeat: section.heartbeat,
             stream: section.stream,
+            profiles,
             joints,
         }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("cycle_ms", self.cycle_ms)?;
+        // 0x60C2 holds the period as a u8 of milliseconds.
+        if !(1..=MAX_CYCLE_MS).contains(&self.cycle_ms) {
+            return Err(ConfigError::Cell {
+                key: "cycle_ms",
+                problem: Problem::OutOfRange {
+                    value: self.cycle_ms.min(i64::MAX as u64) as i64,
+                    min: 1,
+                    max: MAX_CYCLE_MS as i64,
+                },
+            });
+        }
         positive("timeouts.boot_ms", self.timeouts.boot_ms)?;
         positive("timeouts.sdo_ms", self.timeouts.sdo_ms)?;
         positive("timeouts.transition_ms", self.timeouts.transition_ms)?;
@@ -299,28 +384,6 @@ impl JointsConfig {
         positive("heartbeat.master_consumer_ms", hb.master_consumer_ms.into())?;
         positive("stream.stale_cycles", self.stream.stale_cycles.into())?;
         positive("stream.stop_after_ms", self.stream.stop_after_ms)?;
-        let cycle_us = self.cycle_ms * 1_000;
-        for (key, value, min) in [
-            ("stream.fallback_grace_us", self.stream.fallback_grace_us, 0),
-            (
-                "stream.min_sync_spacing_us",
-                self.stream.min_sync_spacing_us,
-                1,
-            ),
-        ] {
-            if let Some(value) = value
-                && !(min..=cycle_us).contains(&value)
-            {
-                return Err(ConfigError::Cell {
-                    key,
-                    problem: Problem::OutOfRange {
-                        value: value.min(i64::MAX as u64) as i64,
-                        min: min as i64,
-                        max: cycle_us as i64,
-                    },
-                });
-            }
-        }
         if !(1..=MAX_NODE_ID).contains(&hb.master_node_id) {
             return Err(ConfigError::Cell {
                 key: "heartbeat.master_node_id",
@@ -350,6 +413,11 @@ impl JointsConfig {
             });
         }
         for (i, joint) in self.joints.iter().enumerate() {
+            if let Some(name) = &joint.profile_name
+                && !self.profiles.contains_key(name)
+            {
+                return Err(joint.problem("profile", Problem::UnknownProfile(name.clone())));
+            }
             joint.validate()?;
             let clash = self.joints[..i]
                 .iter()
@@ -378,18 +446,16 @@ impl JointsConfig {
         self.cycle_ms as f64 * 1e-3
     }
 
-    /// See [`StreamConfig::fallback_grace_us`].
-    pub fn fallback_grace_ns(&self) -> u64 {
-        self.stream
-            .fallback_grace_us
-            .map_or(self.cycle_ns() / 4, |us| us * 1_000)
+    /// The bus period in microseconds (CiA 301 0x1006).
+    pub fn cycle_us(&self) -> u32 {
+        (self.cycle_ms * 1_000) as u32
     }
 
-    /// See [`StreamConfig::min_sync_spacing_us`].
-    pub fn min_sync_spacing_ns(&self) -> u64 {
-        self.stream
-            .min_sync_spacing_us
-            .map_or(self.cycle_ns() / 2, |us| us * 1_000)
+    /// Bus cycles a set point spanning `span_ns` is spread over: the span rounded to whole
+    /// cycles, at least one.
+    pub fn cycles_for_span_ns(&self, span_ns: u64) -> u32 {
+        let cycles = (span_ns + self.cycle_ns() / 2) / self.cycle_ns();
+        cycles.clamp(1, u64::from(u32::MAX)) as u32
     }
 
     /// `ms` rounded up to whole cycles (at least one).

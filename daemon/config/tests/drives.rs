@@ -25,7 +25,7 @@ fn shipped_joint_interfaces_load() {
     assert_eq!(a255.joints.len(), 5);
     let a465 = joints("crs-a465.toml", &[]).unwrap();
     assert_eq!(a465.joints.len(), 6);
-    assert_eq!(a465.cycle_ms, 10);
+    assert_eq!(a465.cycle_ms, 5);
     let nodes: Vec<u8> = a465.joints.iter().map(|j| j.node_id).collect();
     assert_eq!(nodes, [1, 2, 3, 4, 5, 6]);
     let joint = &a465.joints[0];
@@ -104,18 +104,7 @@ fn bad_bus_values_name_the_key() {
             "drives.heartbeat.drive_consumer_ms",
         ),
         ("drives.stream.stale_cycles=0", "drives.stream.stale_cycles"),
-        (
-            "drives.stream.fallback_grace_us=10001",
-            "drives.stream.fallback_grace_us",
-        ),
-        (
-            "drives.stream.min_sync_spacing_us=0",
-            "drives.stream.min_sync_spacing_us",
-        ),
-        (
-            "drives.stream.min_sync_spacing_us=20000",
-            "drives.stream.min_sync_spacing_us",
-        ),
+        ("drives.cycle_ms=256", "outside 1..=255"),
         (
             "drives.heartbeat.master_node_id=1",
             "drives.joints[0].node_id",
@@ -132,13 +121,19 @@ fn bad_bus_values_name_the_key() {
 }
 
 #[test]
-fn frame_synchronous_keys_default_to_fractions_of_the_cycle() {
-    let mut config = joints("crs-a255.toml", &[]).unwrap();
-    config.stream.fallback_grace_us = None;
-    config.stream.min_sync_spacing_us = None;
-    assert!(config.stream.frame_synchronous);
-    assert_eq!(config.fallback_grace_ns(), config.cycle_ns() / 4);
-    assert_eq!(config.min_sync_spacing_ns(), config.cycle_ns() / 2);
-    let configured = joints("crs-a255.toml", &["drives.stream.min_sync_spacing_us=3000"]).unwrap();
-    assert_eq!(configured.min_sync_spacing_ns(), 3_000_000);
+fn a_set_point_spans_whole_bus_cycles() {
+    let config = joints("crs-a255.toml", &["drives.cycle_ms=2"]).unwrap();
+    assert_eq!(config.cycle_us(), 2_000);
+    assert_eq!(config.cycles_for_span_ns(0), 1, "no span: one cycle");
+    assert_eq!(
+        config.cycles_for_span_ns(10_000_000),
+        5,
+        "100 Hz on a 500 Hz bus"
+    );
+    assert_eq!(config.cycles_for_span_ns(33_333_333), 17, "30 Hz, rounded");
+    assert_eq!(
+        config.cycles_for_span_ns(1_000_000),
+        1,
+        "faster than the bus"
+    );
 }

@@ -6,7 +6,7 @@ use std::fmt::Write;
 
 use serde::Serialize;
 use vservo_messages::{
-    ControllerState, ControllerStatus, FAULT_LATCHED, GoalKind, JointStreamState,
+    ControllerState, ControllerStatus, FAULT_LATCHED, GoalKind, JointState, JointStreamState,
     LatencyStatistics, LawCode, MAX_FEATURES, MAX_JOINTS, STAGES, drive_state_name,
 };
 
@@ -67,6 +67,8 @@ pub struct DriveReport {
     pub fault_bits: u32,
     /// Names of the set fault bits (empty: no fault).
     pub faults: Vec<String>,
+    /// The statusword's warning bit (7): the drive runs, but reports a condition.
+    pub warning: bool,
 }
 
 /// The CAN bus counters of the joint driver.
@@ -131,12 +133,20 @@ pub fn law_name(code: u32) -> Option<String> {
     }
 }
 
-fn stream_name(code: u32) -> String {
+fn stream_name(joints: &JointState) -> String {
+    let code = joints.stream_state;
     match JointStreamState::from_code(code) {
         Some(JointStreamState::Waiting) => "waiting".into(),
         Some(JointStreamState::Fresh) => "fresh".into(),
         Some(JointStreamState::Holding) => "holding".into(),
         Some(JointStreamState::Stopped) => "stopped".into(),
+        Some(JointStreamState::Refused) => format!(
+            "refused set point {}: joint {} increment {} above the {} allowed",
+            joints.refused_sequence,
+            joints.refused_joint + 1,
+            joints.refused_increment,
+            joints.refused_limit
+        ),
         None => format!("unknown ({code})"),
     }
 }
@@ -185,7 +195,7 @@ impl StatusReport {
         let joints = &status.joints;
         let count = (joints.count as usize).min(MAX_JOINTS);
         let drives = DrivesReport {
-            stream: stream_name(joints.stream_state),
+            stream: stream_name(joints),
             applied_sequence: joints.applied.sequence,
             end_to_end_us: StageLatency::from(&joints.end_to_end),
             bus: BusReport {
@@ -203,6 +213,7 @@ impl StatusReport {
                     statusword: format!("{:#06x}", joints.statuswords[i]),
                     fault_bits: joints.fault_bits[i],
                     faults: fault_names(joints.fault_bits[i]),
+                    warning: joints.statuswords[i] & 0x80 != 0,
                 })
                 .collect(),
         };
@@ -318,11 +329,14 @@ impl StatusReport {
             "joint", "position", "state", "statusword"
         );
         for drive in &drives.joints {
-            let faults = if drive.faults.is_empty() {
+            let mut faults = if drive.faults.is_empty() {
                 "-".to_owned()
             } else {
                 drive.faults.join(", ")
             };
+            if drive.warning {
+                faults.push_str(" (warning)");
+            }
             let _ = writeln!(
                 out,
                 "{:<6} {:>12.6} {:<24} {:<11} {faults}",

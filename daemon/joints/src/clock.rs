@@ -112,15 +112,6 @@ impl CycleTimer {
         deadline
     }
 
-    /// Re-phases the deadlines to a cycle run at `now_ns` outside the timer (triggered by a
-    /// set point): the next deadline is one period plus `grace_ns` later, so the timer only
-    /// fires when no trigger came in time, then every period from there. Returns `now_ns`,
-    /// the cycle's nominal time.
-    pub fn rephase(&mut self, now_ns: u64, grace_ns: u64) -> u64 {
-        self.next_ns = now_ns + self.period_ns + grace_ns;
-        now_ns
-    }
-
     /// The deadline the next [`wait`](Self::wait) sleeps to.
     pub fn next_deadline_ns(&self) -> u64 {
         self.next_ns
@@ -150,19 +141,6 @@ mod tests {
         assert_eq!(timer.wait(&clock), 1_050, "missed deadlines are skipped");
         assert_eq!(timer.overruns(), 2);
         assert_eq!(clock.now_ns(), 1_055);
-    }
-
-    #[test]
-    fn rephase_moves_the_following_deadlines() {
-        let clock = ManualClock::new(1_000);
-        let mut timer = CycleTimer::new(10, clock.now_ns());
-        assert_eq!(timer.wait(&clock), 1_010);
-        clock.advance_ns(4);
-        assert_eq!(timer.rephase(clock.now_ns(), 3), 1_014);
-        assert_eq!(timer.next_deadline_ns(), 1_027, "one period plus the grace");
-        assert_eq!(timer.wait(&clock), 1_027);
-        assert_eq!(timer.wait(&clock), 1_037, "then every period");
-        assert_eq!(timer.overruns(), 0);
     }
 
     #[test]

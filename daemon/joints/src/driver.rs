@@ -1,6 +1,8 @@
 //! The joint driver: takes joint set points (increments with the capture time of the camera
-//! frame they came from), supervises the stream, runs the master's cycle and keeps the joint
-//! states and the capture → CAN-write latency as plain data for a process shell to publish.
+//! frame they came from), refuses implausible ones, spreads each over the bus cycles of the
+//! visual loop's period, supervises the stream, runs the master's constant-period cycle and
+//! keeps the joint states and the capture → CAN-write latency as plain data for a process
+//! shell to publish.
 
 use vservo_can::{CanError, CanTransport};
 
@@ -22,9 +24,24 @@ pub struct SetPoint {
     pub session_start_ns: u64,
     /// CLOCK_MONOTONIC capture time of the originating camera frame.
     pub capture_time_ns: u64,
-    /// Joint motion (rad) the visual loop wants over the next period, added to the goal.
-    /// Non-finite increments are ignored.
+    /// How long the increments span (ns): the visual loop's period. They are spread evenly
+    /// over that many bus cycles (rounded, at least one; 0: one cycle).
+    pub span_ns: u64,
+    /// Joint motion (rad) the visual loop wants over the span, added to the goal. A
+    /// non-finite increment, or one faster than the joint's velocity limit over the span, is
+    /// refused (see [`StreamState::Refused`]).
     pub increments: [f64; MAX_JOINTS],
+}
+
+/// A set point the driver refused to execute: which joint, and by how much it was off.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Refusal {
+    pub sequence: u64,
+    pub joint: usize,
+    /// The increment asked for (rad; may be non-finite).
+    pub increment: f64,
+    /// The largest increment the joint's velocity limit allows over the set point's span.
+    pub limit: f64,
 }
 
 /// What [`JointDriver::submit`] did with a set point.
@@ -34,8 +51,11 @@ pub enum Submitted {
     Pending,
     /// Merged with the one already waiting (increments summed).
     Merged,
-    /// Not followed: an old or repeated sequence, or a session from before this driver.
+    /// Not followed: an old or repeated sequence, a session from before this driver, or a
+    /// stopped stream.
     Ignored,
+    /// Implausible: the stream is refused and the joints stop (see [`Refusal`]).
+    Refused,
 }
 
 /// The supervision state of the set-point stream.
@@ -52,6 +72,9 @@ pub enum StreamState {
     /// Stale beyond `stop_after_ms`: controlled stop; set points are ignored until
     /// [`JointDriver::resume`].
     Stopped,
+    /// An implausible set point came ([`Refusal`]): controlled stop, nothing of it executed;
+    /// set points are ignored until a new operator session (or [`JointDriver::resume`]).
+    Refused,
 }
 
 /// Capture → CAN-write latency of the set points written (ns).
@@ -99,6 +122,8 @@ pub struct JointStates {
     /// The integrated set point (rad) the limiter moves the command towards; equal to the
     /// command whenever the stream is not fresh.
     pub goal: [f64; MAX_JOINTS],
+    /// What the set points being spread over their span still add to the goal (rad).
+    pub remaining: [f64; MAX_JOINTS],
     pub velocity: [f64; MAX_JOINTS],
     pub drive_state: [DriveState; MAX_JOINTS],
     pub statusword: [u16; MAX_JOINTS],
@@ -106,6 +131,8 @@ pub struct JointStates {
     pub stream: StreamState,
     pub fault: Option<Fault>,
     pub last_sequence: Option<u64>,
+    /// Why the stream is [`StreamState::Refused`].
+    pub refusal: Option<Refusal>,
     /// The cycle that applied the last set point.
     pub applied_cycle: Option<u64>,
     pub bus: BusStats,
@@ -124,7 +151,11 @@ pub struct JointDriver<T: CanTransport> {
     /// The last session refused (logged once).
     refused_session: u32,
     goal: [f64; MAX_JOINTS],
+    /// What the last set points still have to add to the goal, and over how many cycles.
+    remaining: [f64; MAX_JOINTS],
+    remaining_cycles: u32,
     stream: StreamState,
+    refusal: Option<Refusal>,
     cycles_since_set_point: u64,
     applied_cycle: Option<u64>,
     latency: LatencyStats,
@@ -141,6 +172,7 @@ impl<T: CanTransport> JointDriver<T> {
             position: [0.0; MAX_JOINTS],
             commanded: [0.0; MAX_JOINTS],
             goal: [0.0; MAX_JOINTS],
+            remaining: [0.0; MAX_JOINTS],
             velocity: [0.0; MAX_JOINTS],
             drive_state: [DriveState::default(); MAX_JOINTS],
             statusword: [0; MAX_JOINTS],
@@ -148,6 +180,7 @@ impl<T: CanTransport> JointDriver<T> {
             stream: StreamState::Waiting,
             fault: master.fault(),
             last_sequence: None,
+            refusal: None,
             applied_cycle: None,
             bus: master.stats(),
             latency: LatencyStats::default(),
@@ -160,7 +193,10 @@ impl<T: CanTransport> JointDriver<T> {
             sessions_not_before_ns: None,
             refused_session: 0,
             goal: [0.0; MAX_JOINTS],
+            remaining: [0.0; MAX_JOINTS],
+            remaining_cycles: 0,
             stream: StreamState::Waiting,
+            refusal: None,
             cycles_since_set_point: 0,
             applied_cycle: None,
             latency: LatencyStats::default(),
@@ -171,11 +207,37 @@ impl<T: CanTransport> JointDriver<T> {
         driver
     }
 
-    /// Drops what remains of the goal: the joints aim where they are commanded now.
+    /// Drops what remains of the goal and of the set points being spread: the joints aim
+    /// where they are commanded now.
     fn goal_to_command(&mut self) {
         for joint in 0..self.master.joints() {
             self.goal[joint] = self.master.commanded(joint).position;
         }
+        self.remaining = [0.0; MAX_JOINTS];
+        self.remaining_cycles = 0;
+    }
+
+    /// The first joint whose increment is non-finite or faster than its velocity limit over
+    /// the set point's span (at least one bus cycle).
+    fn implausible(&self, set_point: &SetPoint) -> Option<Refusal> {
+        let config = self.master.config();
+        let span_s = (set_point.span_ns as f64 * 1e-9).max(config.cycle_s());
+        config
+            .joints
+            .iter()
+            .enumerate()
+            .find_map(|(joint, limits)| {
+                let increment = set_point.increments[joint];
+                let limit = limits.max_velocity * span_s;
+                // The relative margin covers the rounding of a controller that clamps to the limit.
+                let plausible = increment.is_finite() && increment.abs() <= limit * (1.0 + 1e-9);
+                (!plausible).then_some(Refusal {
+                    sequence: set_point.sequence,
+                    joint,
+                    increment,
+                    limit,
+                })
+            })
     }
 
     /// Restart safety: from now on, set points of a non-zero session that began before
@@ -219,19 +281,37 @@ impl<T: CanTransport> JointDriver<T> {
                 self.resume();
             }
         }
+        if matches!(self.stream, StreamState::Stopped | StreamState::Refused) {
+            return Submitted::Ignored;
+        }
         let newer = |last: Option<u64>| last.is_none_or(|l| set_point.sequence > l);
         if !newer(self.last_sequence) || !newer(self.pending.map(|p| p.sequence)) {
             return Submitted::Ignored;
+        }
+        if let Some(refusal) = self.implausible(&set_point) {
+            let joint = &self.master.config().joints[refusal.joint];
+            tracing::error!(
+                joint = joint.name,
+                sequence = refusal.sequence,
+                increment_rad = refusal.increment,
+                limit_rad = refusal.limit,
+                "implausible set point refused: controlled stop until the operator starts again"
+            );
+            self.refusal = Some(refusal);
+            self.stream = StreamState::Refused;
+            self.pending = None;
+            return Submitted::Refused;
         }
         let mut set_point = set_point;
         let submitted = match self.pending.take() {
             None => Submitted::Pending,
             Some(earlier) => {
-                // A non-finite increment is ignored, as when applied alone.
-                let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
                 for (sum, earlier) in set_point.increments.iter_mut().zip(earlier.increments) {
-                    *sum = finite(*sum) + finite(earlier);
+                    *sum += earlier;
                 }
+                let one_cycle = self.master.config().cycle_ns();
+                set_point.span_ns =
+                    set_point.span_ns.max(one_cycle) + earlier.span_ns.max(one_cycle);
                 Submitted::Merged
             }
         };
@@ -239,15 +319,22 @@ impl<T: CanTransport> JointDriver<T> {
         submitted
     }
 
+    /// Why the stream is refused, from the moment [`submit`](Self::submit) refused it.
+    pub fn refusal(&self) -> Option<Refusal> {
+        self.refusal
+    }
+
     /// Whether a set point waits for the next cycle.
     pub fn has_pending(&self) -> bool {
         self.pending.is_some()
     }
 
-    /// After a controlled stop: accept set points again (holding until one arrives).
+    /// After a controlled stop or a refusal: accept set points again (holding until one
+    /// arrives).
     pub fn resume(&mut self) {
-        if self.stream == StreamState::Stopped {
+        if matches!(self.stream, StreamState::Stopped | StreamState::Refused) {
             self.stream = StreamState::Waiting;
+            self.refusal = None;
             self.cycles_since_set_point = 0;
         }
     }
@@ -266,54 +353,58 @@ impl<T: CanTransport> JointDriver<T> {
         self.pending = None;
     }
 
+    /// After the controlled stop at shutdown: every drive to Ready to Switch On (see
+    /// [`Master::disable`]); whether all followed.
+    pub fn disable_drives(&mut self) -> Result<bool, CanError> {
+        self.pending = None;
+        self.stream = StreamState::Stopped;
+        let disabled = self.master.disable()?;
+        self.goal_to_command();
+        self.refresh_states(None);
+        Ok(disabled)
+    }
+
     /// Quick stop of every drive via the controlword.
     pub fn quick_stop(&mut self) {
         self.master.quick_stop();
     }
 
-    /// One bus cycle on the timer (blocks until its deadline).
+    /// One bus cycle: sleeps to its deadline, then runs it with the set points submitted
+    /// so far.
     pub fn cycle(&mut self) -> Result<&JointStates, CanError> {
-        self.run_cycle(None)
+        let deadline_ns = self.master.await_deadline();
+        self.run_cycle(deadline_ns)
     }
 
-    /// One bus cycle now, triggered by the set point just submitted; the timer re-phases to
-    /// it and fires one period plus `grace_ns` later if no set point triggers the next one
-    /// (see [`Master::cycle_now`]).
-    pub fn cycle_now(&mut self, grace_ns: u64) -> Result<&JointStates, CanError> {
-        self.run_cycle(Some(grace_ns))
+    /// Sleeps to the next deadline of the bus cycle: submit what came meanwhile, then
+    /// [`run_cycle`](Self::run_cycle) it, so a set point reaches the bus within one period.
+    pub fn await_deadline(&mut self) -> u64 {
+        self.master.await_deadline()
     }
 
-    /// Whether set points may trigger the cycle: while the drives follow them and the stream
-    /// takes them — waiting for its first (so a session's first frames get a cycle each, not
-    /// merged on the timer), fresh, or holding (a fresh set point resumes). Otherwise
-    /// (stopped, enabling, quick stop, fault) the timer drives the cycle.
-    pub fn set_points_trigger(&self) -> bool {
-        self.stream != StreamState::Stopped && self.master.mode() == MasterMode::Operational
-    }
-
-    /// `triggered`: run now with this fallback grace instead of on the timer.
-    fn run_cycle(&mut self, triggered: Option<u64>) -> Result<&JointStates, CanError> {
+    /// The cycle of `deadline_ns`: a set point waiting starts being spread over its span
+    /// (with what the previous one still had to add, over the longer of their remaining
+    /// spans), the goal advances by one cycle's share, the master moves the command
+    /// towards it within the limits.
+    pub fn run_cycle(&mut self, deadline_ns: u64) -> Result<&JointStates, CanError> {
         let config = self.master.config();
         let stale_cycles = u64::from(config.stream.stale_cycles);
         let stop_cycles = stale_cycles + config.cycles_for_ms(config.stream.stop_after_ms);
         let mut applied = None;
-        if self.master.mode() != MasterMode::Operational {
-            self.pending = None;
-        }
-        if self.stream == StreamState::Stopped {
+        if self.master.mode() != MasterMode::Operational
+            || matches!(self.stream, StreamState::Stopped | StreamState::Refused)
+        {
             self.pending = None;
         }
         if let Some(set_point) = self.pending.take() {
-            let config = self.master.config();
-            for (joint, limits) in config.joints.iter().enumerate() {
-                let increment = set_point.increments[joint];
-                if increment.is_finite() {
-                    // Clamped so the goal never winds up beyond a limit the command cannot
-                    // follow to.
-                    self.goal[joint] =
-                        (self.goal[joint] + increment).clamp(limits.lower, limits.upper);
-                }
+            for (remaining, increment) in self.remaining.iter_mut().zip(set_point.increments) {
+                *remaining += increment;
             }
+            // What is left of the previous one is not hurried: spread over the longer of
+            // the two spans.
+            self.remaining_cycles = self
+                .remaining_cycles
+                .max(config.cycles_for_span_ns(set_point.span_ns));
             self.last_sequence = Some(set_point.sequence);
             self.stream = StreamState::Fresh;
             self.cycles_since_set_point = 0;
@@ -328,14 +419,22 @@ impl<T: CanTransport> JointDriver<T> {
                 self.stream = StreamState::Stopped;
             }
         }
+        if self.stream == StreamState::Fresh && self.remaining_cycles > 0 {
+            let share = f64::from(self.remaining_cycles);
+            for (joint, limits) in config.joints.iter().enumerate() {
+                let step = self.remaining[joint] / share;
+                self.remaining[joint] -= step;
+                // Clamped so the goal never winds up beyond a limit the command cannot
+                // follow to.
+                self.goal[joint] = (self.goal[joint] + step).clamp(limits.lower, limits.upper);
+            }
+            self.remaining_cycles -= 1;
+        }
         let request = match self.stream {
             StreamState::Fresh => MotionRequest::Track(self.goal),
             _ => MotionRequest::Stop,
         };
-        let report = match triggered {
-            Some(grace_ns) => self.master.cycle_now(request, grace_ns)?,
-            None => self.master.cycle(request)?,
-        };
+        let report = self.master.run_cycle(deadline_ns, request)?;
         if self.stream != StreamState::Fresh || self.master.mode() != MasterMode::Operational {
             self.goal_to_command();
         }
@@ -360,6 +459,7 @@ impl<T: CanTransport> JointDriver<T> {
             states.position[joint] = master.actual(joint);
             states.commanded[joint] = commanded.position;
             states.goal[joint] = self.goal[joint];
+            states.remaining[joint] = self.remaining[joint];
             states.velocity[joint] = commanded.velocity;
             states.drive_state[joint] = master.drive_state(joint);
             states.statusword[joint] = master.statusword(joint);
@@ -368,6 +468,7 @@ impl<T: CanTransport> JointDriver<T> {
         states.stream = self.stream;
         states.fault = master.fault();
         states.last_sequence = self.last_sequence;
+        states.refusal = self.refusal;
         states.applied_cycle = self.applied_cycle;
         states.bus = master.stats();
         states.latency = self.latency;

@@ -13,7 +13,7 @@ use crate::motion::{Motion, MotionLimits};
 use vservo_canopen::cob;
 use vservo_canopen::nmt::{self, NmtCommand, NmtState};
 use vservo_canopen::pdo::{self, Emergency, Rpdo1, Tpdo1};
-use vservo_canopen::sdo::{self, Address, Request, Response, SdoError, Value};
+use vservo_canopen::sdo::{self, AbortCode, Address, Request, Response, SdoError, Value};
 use vservo_canopen::state::{self, Command, DriveState, status};
 
 /// What the master does with the drives.
@@ -28,6 +28,9 @@ pub enum MasterMode {
     QuickStop,
     /// A supervision fault latched; the drives are quick-stopped until a reset.
     Fault,
+    /// Shutting down at rest (controlword Shutdown, 0x06): the drives leave Operation
+    /// Enabled for Ready to Switch On, power stage off (see [`Master::disable`]).
+    Disabled,
 }
 
 /// Why the master stopped the drives.
@@ -41,8 +44,6 @@ pub enum FaultReason {
     Emergency(Emergency),
     /// Statusword fault bit (or the drive is in Fault / Fault Reaction Active).
     DriveFault { statusword: u16 },
-    /// Statusword warning bit.
-    DriveWarning { statusword: u16 },
     /// The drive reports a following error (statusword bit 13).
     DriveFollowingError { statusword: u16 },
     /// |commanded − actual| beyond the window for longer than the configured time.
@@ -62,6 +63,31 @@ pub struct Fault {
     pub node: u8,
     pub cycle: u64,
     pub reason: FaultReason,
+}
+
+fn hex_or_any(value: Option<u32>) -> String {
+    value.map_or_else(|| "any".to_owned(), |v| format!("{v:#010x}"))
+}
+
+/// Objects the master writes when the drive has them and leaves out (with a warning) when
+/// it does not: CiA 402 makes them optional, and drives without them exist.
+const OPTIONAL_OBJECTS: [(u16, &str); 6] = [
+    (0x1006, "communication cycle period"),
+    (0x6065, "following error window"),
+    (0x6066, "following error time-out"),
+    (0x605a, "quick stop option code"),
+    (0x6007, "abort connection option code"),
+    (0x607d, "software position limit"),
+];
+
+/// The mask of the bytes `value` has (a read-back may come with more).
+fn low_bytes_mask(value: Value) -> u32 {
+    match value.bytes().len() {
+        1 => 0xff,
+        2 => 0xffff,
+        3 => 0x00ff_ffff,
+        _ => u32::MAX,
+    }
 }
 
 /// Frames read after the TPDO window closed, at most: what was already queued (a bus that
@@ -96,6 +122,9 @@ pub struct BusStats {
     /// TPDOs that arrived outside their SYNC's collection window.
     pub late_tpdos: u64,
     pub emergencies: u64,
+    /// Times a drive raised its statusword warning bit (bit 7): a warning is counted and
+    /// shown, not a fault — the drive still runs (CiA 402 §6.2).
+    pub warnings: u64,
     /// Cycle deadlines skipped because a cycle ran late.
     pub overruns: u64,
     /// How long every drive took to answer a SYNC, over the complete cycles.
@@ -207,17 +236,63 @@ pub enum BringUpError {
         node: u8,
         timeout_ms: u64,
     },
-    #[error("joint {joint:?} (node {node}): {source}")]
+    #[error("joint {joint:?} (node {node}): {error}")]
     Sdo {
         joint: String,
         node: u8,
-        source: SdoError,
+        error: SdoError,
     },
-    #[error("joint {joint:?} (node {node}): modes of operation display is {display}, not 8 (CSP)")]
+    #[error(
+        "joint {joint:?} (node {node}): modes of operation display is still {display}, not 8 (CSP), {timeout_ms} ms after 0x6060 was written"
+    )]
     ModeNotConfirmed {
         joint: String,
         node: u8,
         display: i32,
+        timeout_ms: u64,
+    },
+    #[error(
+        "joint {joint:?} (node {node}): supported drive modes (0x6502) {supported:#010x} lack cyclic synchronous position (bit 7)"
+    )]
+    ModeNotSupported {
+        joint: String,
+        node: u8,
+        supported: u32,
+    },
+    #[error(
+        "joint {joint:?} (node {node}): the drive is vendor {found_vendor:#010x} product {found_product:#010x} (0x1018), its profile {profile:?} wants vendor {} product {} — wrong drive on this node id?",
+        hex_or_any(*.want_vendor), hex_or_any(*.want_product)
+    )]
+    WrongIdentity {
+        joint: String,
+        node: u8,
+        profile: String,
+        want_vendor: Option<u32>,
+        want_product: Option<u32>,
+        found_vendor: u32,
+        found_product: u32,
+    },
+    #[error(
+        "joint {joint:?} (node {node}): {what} {address} holds {held:#x} and is read-only; {wanted:#x} is needed"
+    )]
+    ReadOnlyDiffers {
+        joint: String,
+        node: u8,
+        what: String,
+        address: Address,
+        wanted: u32,
+        held: u32,
+    },
+    #[error(
+        "joint {joint:?} (node {node}): {what} {address}: wrote {wrote:#x}, the drive reads back {read:#x}"
+    )]
+    ReadBackDiffers {
+        joint: String,
+        node: u8,
+        what: String,
+        address: Address,
+        wrote: u32,
+        read: u32,
     },
     #[error("joint {joint:?} (node {node}): actual position {position} rad outside the limits")]
     OutsideLimits {
@@ -265,7 +340,6 @@ pub struct Master<T: CanTransport> {
     stats: BusStats,
     cycle: u64,
     next_heartbeat_ns: u64,
-    last_sync_ns: u64,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -304,7 +378,6 @@ impl<T: CanTransport> Master<T> {
             stats: BusStats::default(),
             cycle: 0,
             next_heartbeat_ns: now,
-            last_sync_ns: 0,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -386,10 +459,10 @@ impl<T: CanTransport> Master<T> {
         let node = self.drives[joint].node;
         self.send(&request.frame(node))?;
         let deadline = Instant::now() + Duration::from_millis(self.config.timeouts.sdo_ms);
-        let error = |master: &Self, source| BringUpError::Sdo {
+        let error = |master: &Self, error| BringUpError::Sdo {
             joint: master.config.joints[joint].name.clone(),
             node,
-            source,
+            error,
         };
         loop {
             let remaining = deadline.saturating_duration_since(Instant::now());
@@ -413,6 +486,9 @@ impl<T: CanTransport> Master<T> {
         }
     }
 
+    /// Writes one object. A read-only object that already holds the value is accepted (CiA
+    /// 301 allows fixed values, e.g. a fixed PDO mapping); one that holds another value is
+    /// refused, naming both.
     fn write(
         &mut self,
         joint: usize,
@@ -420,8 +496,80 @@ impl<T: CanTransport> Master<T> {
         sub: u8,
         value: Value,
     ) -> Result<(), BringUpError> {
-        self.sdo(joint, Request::Write(Address::new(index, sub), value))
-            .map(|_| ())
+        let address = Address::new(index, sub);
+        match self.sdo(joint, Request::Write(address, value)) {
+            Ok(_) => Ok(()),
+            Err(BringUpError::Sdo {
+                error:
+                    SdoError::Aborted {
+                        code: AbortCode::READ_ONLY,
+                        ..
+                    },
+                ..
+            }) => {
+                let held = self.read(joint, index, sub)?;
+                let mask = low_bytes_mask(value);
+                if held.as_u32() & mask == value.as_u32() & mask {
+                    return Ok(());
+                }
+                Err(BringUpError::ReadOnlyDiffers {
+                    joint: self.joint_config(joint).name.clone(),
+                    node: self.drives[joint].node,
+                    what: "object".into(),
+                    address,
+                    wanted: value.as_u32() & mask,
+                    held: held.as_u32() & mask,
+                })
+            }
+            Err(error) => Err(error),
+        }
+    }
+
+    /// [`write`](Self::write) of an object in [`OPTIONAL_OBJECTS`]: a drive without it gets
+    /// a warning and goes on.
+    fn write_optional(
+        &mut self,
+        joint: usize,
+        index: u16,
+        sub: u8,
+        value: Value,
+    ) -> Result<(), BringUpError> {
+        match self.write(joint, index, sub, value) {
+            Err(BringUpError::Sdo {
+                error: SdoError::Aborted { code, .. },
+                ..
+            }) if code == AbortCode::NO_OBJECT || code == AbortCode::NO_SUBINDEX => {
+                let what = OPTIONAL_OBJECTS
+                    .iter()
+                    .find(|(i, _)| *i == index)
+                    .map_or("optional object", |(_, name)| name);
+                tracing::warn!(
+                    joint = self.joint_config(joint).name,
+                    node = self.drives[joint].node,
+                    "the drive has no {what} ({}): not written",
+                    Address::new(index, sub)
+                );
+                Ok(())
+            }
+            other => other,
+        }
+    }
+
+    /// A read that tolerates an absent object (`None`).
+    fn read_if_present(
+        &mut self,
+        joint: usize,
+        index: u16,
+        sub: u8,
+    ) -> Result<Option<Value>, BringUpError> {
+        match self.read(joint, index, sub) {
+            Ok(value) => Ok(Some(value)),
+            Err(BringUpError::Sdo {
+                error: SdoError::Aborted { code, .. },
+                ..
+            }) if code == AbortCode::NO_OBJECT || code == AbortCode::NO_SUBINDEX => Ok(None),
+            Err(error) => Err(error),
+        }
     }
 
     fn read(&mut self, joint: usize, index: u16, sub: u8) -> Result<Value, BringUpError> {
@@ -430,7 +578,7 @@ impl<T: CanTransport> Master<T> {
             _ => Err(BringUpError::Sdo {
                 joint: self.joint_config(joint).name.clone(),
                 node: self.drives[joint].node,
-                source: SdoError::Unsupported {
+                error: SdoError::Unsupported {
                     address: Address::new(index, sub),
                     command: 0x60,
                 },
@@ -438,20 +586,26 @@ impl<T: CanTransport> Master<T> {
         }
     }
 
-    /// The SDO configuration of one node in pre-operational (see docs/joints.md).
+    /// The SDO configuration of one node in pre-operational (see docs/joints.md,
+    /// "Bring-up"): identity, modes, the bus cycle, the PDOs, limits and supervision
+    /// objects, the profile's init SDOs, then the actual position.
     fn configure(&mut self, joint: usize) -> Result<(), BringUpError> {
         let node = self.drives[joint].node;
         let cfg = self.joint_config(joint).clone();
         let hb = self.config.heartbeat.clone();
-        self.write(joint, 0x6060, 0, Value::i8(8))?;
-        let display = self.read(joint, 0x6061, 0)?.as_i32();
-        if display != 8 {
-            return Err(BringUpError::ModeNotConfirmed {
-                joint: cfg.name,
-                node,
-                display,
-            });
+        self.check_identity(joint)?;
+        if let Some(supported) = self.read_if_present(joint, 0x6502, 0)? {
+            const CSP: u32 = 1 << 7;
+            if supported.as_u32() & CSP == 0 {
+                return Err(BringUpError::ModeNotSupported {
+                    joint: cfg.name,
+                    node,
+                    supported: supported.as_u32(),
+                });
+            }
         }
+        self.write(joint, 0x6060, 0, Value::i8(8))?;
+        self.await_mode(joint)?;
         self.write(
             joint,
             0x60c2,
@@ -459,33 +613,47 @@ impl<T: CanTransport> Master<T> {
             Value::u8(self.config.cycle_ms.min(255) as u8),
         )?;
         self.write(joint, 0x60c2, 2, Value::i8(-3))?;
+        self.write_optional(joint, 0x1006, 0, Value::u32(self.config.cycle_us()))?;
         for (comm, map, base, entries) in [
-            (0x1400, 0x1600, cob::RPDO1_BASE, pdo::RPDO1_MAPPING),
-            (0x1800, 0x1a00, cob::TPDO1_BASE, pdo::TPDO1_MAPPING),
+            (0x1400, 0x1600, cob::RPDO1_BASE, &pdo::RPDO1_MAPPING[..]),
+            (0x1800, 0x1a00, cob::TPDO1_BASE, &pdo::TPDO1_MAPPING[..]),
         ] {
-            let cob_id = u32::from(base) + u32::from(node);
-            self.write(joint, comm, 1, Value::u32(cob_id | 0x8000_0000))?;
-            self.write(joint, comm, 2, Value::u8(1))?;
-            self.write(joint, map, 0, Value::u8(0))?;
-            for (sub, entry) in (1u8..).zip(entries) {
-                self.write(joint, map, sub, Value::u32(entry))?;
-            }
-            self.write(joint, map, 0, Value::u8(entries.len() as u8))?;
-            self.write(joint, comm, 1, Value::u32(cob_id))?;
+            self.configure_pdo(joint, comm, map, u32::from(base) + u32::from(node), entries)?;
+        }
+        // RPDO/TPDO 2-4 at factory settings would send or take data nobody configured.
+        for n in 1..4 {
+            self.disable_pdo(joint, 0x1400 + n)?;
+            self.disable_pdo(joint, 0x1800 + n)?;
         }
         let (low, high) = (cfg.to_counts(cfg.lower), cfg.to_counts(cfg.upper));
-        self.write(joint, 0x607d, 1, Value::i32(low.min(high)))?;
-        self.write(joint, 0x607d, 2, Value::i32(low.max(high)))?;
+        self.write_optional(joint, 0x607d, 1, Value::i32(low.min(high)))?;
+        self.write_optional(joint, 0x607d, 2, Value::i32(low.max(high)))?;
         let window = (cfg.following_error_rad * cfg.counts_per_rad).abs().round() as u32;
-        self.write(joint, 0x6065, 0, Value::u32(window))?;
-        self.write(joint, 0x6066, 0, Value::u16(cfg.following_error_timeout_ms))?;
+        self.write_optional(joint, 0x6065, 0, Value::u32(window))?;
+        self.write_optional(joint, 0x6066, 0, Value::u16(cfg.following_error_timeout_ms))?;
         // Quick stop: slow down on the quick-stop ramp, then Switch On Disabled.
-        self.write(joint, 0x605a, 0, Value::i16(2))?;
+        self.write_optional(joint, 0x605a, 0, Value::i16(2))?;
         // Abort connection (heartbeat of the master lost): quick stop.
-        self.write(joint, 0x6007, 0, Value::i16(3))?;
+        self.write_optional(joint, 0x6007, 0, Value::i16(3))?;
         self.write(joint, 0x1017, 0, Value::u16(hb.drive_producer_ms))?;
         let consumer = (u32::from(hb.master_node_id) << 16) | u32::from(hb.drive_consumer_ms);
         self.write(joint, 0x1016, 1, Value::u32(consumer))?;
+        for sdo in &cfg.profile.init {
+            let value = Value::new(&sdo.bytes()).unwrap_or_default();
+            self.write(joint, sdo.index, sdo.sub, value)?;
+            let read = self.read(joint, sdo.index, sdo.sub)?;
+            let mask = low_bytes_mask(value);
+            if read.as_u32() & mask != value.as_u32() & mask {
+                return Err(BringUpError::ReadBackDiffers {
+                    joint: cfg.name,
+                    node,
+                    what: format!("init SDO {:?}", sdo.name),
+                    address: Address::new(sdo.index, sdo.sub),
+                    wrote: value.as_u32() & mask,
+                    read: read.as_u32() & mask,
+                });
+            }
+        }
         let actual = self.read(joint, 0x6064, 0)?.as_i32();
         let position = cfg.to_rad(actual);
         if position < cfg.lower || position > cfg.upper {
@@ -502,6 +670,102 @@ impl<T: CanTransport> Master<T> {
             velocity: 0.0,
         };
         Ok(())
+    }
+
+    /// 0x1018 vendor and product: logged, and checked against the profile's. A swapped
+    /// node id would otherwise drive the wrong axis.
+    fn check_identity(&mut self, joint: usize) -> Result<(), BringUpError> {
+        let vendor = self.read(joint, 0x1018, 1)?.as_u32();
+        let product = self.read(joint, 0x1018, 2)?.as_u32();
+        let cfg = self.joint_config(joint);
+        tracing::info!(
+            joint = cfg.name,
+            node = cfg.node_id,
+            "drive identity: vendor {vendor:#010x} product {product:#010x}"
+        );
+        let profile = &cfg.profile;
+        let differs = |want: Option<u32>, found| want.is_some_and(|want| want != found);
+        if differs(profile.vendor_id, vendor) || differs(profile.product_code, product) {
+            return Err(BringUpError::WrongIdentity {
+                joint: cfg.name.clone(),
+                node: cfg.node_id,
+                profile: cfg.profile_name.clone().unwrap_or_default(),
+                want_vendor: profile.vendor_id,
+                want_product: profile.product_code,
+                found_vendor: vendor,
+                found_product: product,
+            });
+        }
+        Ok(())
+    }
+
+    /// Polls 0x6061 until it shows CSP (8): a drive may take a while to switch modes.
+    fn await_mode(&mut self, joint: usize) -> Result<(), BringUpError> {
+        let timeout_ms = self.config.timeouts.transition_ms;
+        let deadline = Instant::now() + Duration::from_millis(timeout_ms);
+        loop {
+            let display = self.read(joint, 0x6061, 0)?.as_i32();
+            if display == 8 {
+                return Ok(());
+            }
+            if Instant::now() >= deadline {
+                return Err(BringUpError::ModeNotConfirmed {
+                    joint: self.joint_config(joint).name.clone(),
+                    node: self.drives[joint].node,
+                    display,
+                    timeout_ms,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    /// One PDO: disabled, synchronous (every SYNC), mapped as `entries`, enabled at
+    /// `cob_id`. Bit 30 of the COB-ID (RTR) is kept as the drive has it; a mapping the drive
+    /// already holds (a fixed, read-only one included) is not rewritten.
+    fn configure_pdo(
+        &mut self,
+        joint: usize,
+        comm: u16,
+        map: u16,
+        cob_id: u32,
+        entries: &[u32],
+    ) -> Result<(), BringUpError> {
+        const INVALID: u32 = 0x8000_0000;
+        const NO_RTR: u32 = 0x4000_0000;
+        let current = self.read(joint, comm, 1)?.as_u32();
+        let cob_id = cob_id | (current & NO_RTR);
+        if current & INVALID == 0 {
+            self.write(joint, comm, 1, Value::u32(current | INVALID))?;
+        }
+        self.write(joint, comm, 2, Value::u8(1))?;
+        let count = self.read(joint, map, 0)?.as_u32();
+        let mut mapped = count as usize == entries.len();
+        for (sub, entry) in (1u8..).zip(entries) {
+            if !mapped {
+                break;
+            }
+            mapped = self.read(joint, map, sub)?.as_u32() == *entry;
+        }
+        if !mapped {
+            self.write(joint, map, 0, Value::u8(0))?;
+            for (sub, entry) in (1u8..).zip(entries) {
+                self.write(joint, map, sub, Value::u32(*entry))?;
+            }
+            self.write(joint, map, 0, Value::u8(entries.len() as u8))?;
+        }
+        self.write(joint, comm, 1, Value::u32(cob_id))
+    }
+
+    /// Sets the invalid bit of a PDO the master does not use; a drive without it is fine.
+    fn disable_pdo(&mut self, joint: usize, comm: u16) -> Result<(), BringUpError> {
+        const INVALID: u32 = 0x8000_0000;
+        match self.read_if_present(joint, comm, 1)? {
+            Some(current) if current.as_u32() & INVALID == 0 => {
+                self.write(joint, comm, 1, Value::u32(current.as_u32() | INVALID))
+            }
+            _ => Ok(()),
+        }
     }
 
     fn run_until_enabled(&mut self) -> Result<(), BringUpError> {
@@ -549,6 +813,11 @@ impl<T: CanTransport> Master<T> {
             if collecting && !self.drives[joint].tpdo_seen {
                 let drive = &mut self.drives[joint];
                 drive.tpdo_seen = true;
+                if tpdo.statusword & status::WARNING != 0 && drive.statusword & status::WARNING == 0
+                {
+                    self.stats.warnings += 1;
+                    tracing::warn!(joint, node, statusword = tpdo.statusword, "drive warning");
+                }
                 drive.statusword = tpdo.statusword;
                 drive.actual = tpdo.actual;
                 let state = DriveState::from_statusword(tpdo.statusword);
@@ -564,36 +833,24 @@ impl<T: CanTransport> Master<T> {
 
     /// One bus cycle: wait for the deadline, send RPDOs and SYNC, collect, supervise.
     pub fn cycle(&mut self, request: MotionRequest) -> Result<CycleReport, CanError> {
-        let deadline_ns = self.timer.wait(self.clock.as_ref());
+        let deadline_ns = self.await_deadline();
         self.run_cycle(deadline_ns, request)
     }
 
-    /// One bus cycle now, without waiting for the timer (a set point triggered it), and the
-    /// timer re-phased to it: its next deadline is one period plus `grace_ns` from now, the
-    /// fallback when no trigger comes. The caller keeps the SYNCs apart (see
-    /// [`last_sync_ns`](Self::last_sync_ns)); the drives' interpolation period stays the
-    /// nominal cycle.
-    pub fn cycle_now(
-        &mut self,
-        request: MotionRequest,
-        grace_ns: u64,
-    ) -> Result<CycleReport, CanError> {
-        let now = self.clock.now_ns();
-        let deadline_ns = self.timer.rephase(now, grace_ns);
-        self.run_cycle(deadline_ns, request)
+    /// Sleeps to the next deadline of the constant-period bus cycle and returns it; the
+    /// caller then decides the request and runs that cycle with [`run_cycle`](Self::run_cycle).
+    pub fn await_deadline(&mut self) -> u64 {
+        self.timer.wait(self.clock.as_ref())
     }
 
-    /// When the next timer-driven [`cycle`](Self::cycle) runs (master clock).
+    /// When the next [`cycle`](Self::cycle) runs (master clock).
     pub fn next_deadline_ns(&self) -> u64 {
         self.timer.next_deadline_ns()
     }
 
-    /// When the last SYNC was sent (master clock; 0 before the first).
-    pub fn last_sync_ns(&self) -> u64 {
-        self.last_sync_ns
-    }
-
-    fn run_cycle(
+    /// The cycle of `deadline_ns` (from [`await_deadline`](Self::await_deadline)): RPDOs,
+    /// SYNC, the TPDOs of that SYNC, supervision.
+    pub fn run_cycle(
         &mut self,
         deadline_ns: u64,
         request: MotionRequest,
@@ -625,7 +882,6 @@ impl<T: CanTransport> Master<T> {
         }
         let write_ns = self.clock.now_ns();
         self.send(&pdo::sync_frame())?;
-        self.last_sync_ns = self.clock.now_ns();
         self.collect()?;
         let new_fault = self.supervise();
         if self.mode == MasterMode::Enabling
@@ -676,6 +932,10 @@ impl<T: CanTransport> Master<T> {
                 MasterMode::QuickStop | MasterMode::Fault => {
                     drive.motion.velocity = 0.0;
                     drive.controlword = Command::QuickStop.controlword();
+                }
+                MasterMode::Disabled => {
+                    drive.motion.velocity = 0.0;
+                    drive.controlword = Command::Shutdown.controlword();
                 }
             }
         }
@@ -779,8 +1039,6 @@ impl<T: CanTransport> Master<T> {
                 Some(FaultReason::DriveFault { statusword: word })
             } else if word & status::FOLLOWING_ERROR != 0 {
                 Some(FaultReason::DriveFollowingError { statusword: word })
-            } else if word & status::WARNING != 0 {
-                Some(FaultReason::DriveWarning { statusword: word })
             } else if drive.state != DriveState::OperationEnabled {
                 Some(FaultReason::LeftOperationEnabled { state: drive.state })
             } else if drive.following_error_cycles >= following_limit {
@@ -812,6 +1070,33 @@ impl<T: CanTransport> Master<T> {
             self.mode = MasterMode::Fault;
         }
         found
+    }
+
+    /// At the end of a controlled stop (the joints at rest): controlword Shutdown to every
+    /// drive, cycle by cycle, until each reports Ready to Switch On (or Switch On Disabled),
+    /// at most `timeouts.transition_ms`. Returns whether every drive is disabled; a drive
+    /// that does not follow is left to its heartbeat consumer (it quick-stops when the
+    /// master's heartbeat ends).
+    pub fn disable(&mut self) -> Result<bool, CanError> {
+        if self.mode != MasterMode::Fault {
+            self.mode = MasterMode::Disabled;
+        }
+        let cycles = self
+            .config
+            .cycles_for_ms(self.config.timeouts.transition_ms);
+        for _ in 0..=cycles {
+            self.cycle(MotionRequest::Stop)?;
+            let disabled = self.drives[..self.joints].iter().all(|drive| {
+                matches!(
+                    drive.state,
+                    DriveState::ReadyToSwitchOn | DriveState::SwitchOnDisabled
+                )
+            });
+            if disabled {
+                return Ok(true);
+            }
+        }
+        Ok(false)
     }
 
     /// Quick stop of every drive (controlword 0x02) until [`Self::reset_and_enable`].

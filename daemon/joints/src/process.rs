@@ -1,15 +1,11 @@
-//! The joint-driver process: a thin iceoryx2 shell around [`JointDriver`]. While the stream is
-//! fresh it sleeps on the set-point listener and runs the bus cycle as soon as a set point
-//! arrives (frame-synchronous: the write follows the capture by the controller's latency, not
-//! by up to a period), never two SYNCs closer than `stream.min_sync_spacing_us`; when none
-//! comes by the last SYNC + cycle + `stream.fallback_grace_us`, and in every other state, the
-//! cycle runs on its absolute-deadline timer, draining the subscriber without blocking. The
-//! set points that arrive before one cycle are merged (increments summed). Every cycle
-//! publishes a [`JointState`]. Stale streams are the driver's business; on SIGTERM/SIGINT
-//! the joints come to a controlled stop first.
+//! The joint-driver process: a thin iceoryx2 shell around [`JointDriver`]. The bus cycle runs
+//! on its own absolute-deadline timer at the constant `cycle_ms`, whatever the camera does:
+//! at each deadline the set points that came meanwhile are taken (several are merged,
+//! increments summed) and the cycle runs, so a set point reaches its first RPDO within one
+//! bus period; the driver spreads it over the bus cycles of the controller's period. Every
+//! cycle publishes a [`JointState`]. Stale streams and implausible set points are the
+//! driver's business; on SIGTERM/SIGINT the joints come to a controlled stop first.
 //! The configuration is [`ProcessConfig`] (`config/joints.toml`).
-
-use std::time::Duration;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -17,7 +13,7 @@ use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_messages::latency::LatencyWindow;
 use vservo_messages::{
     BusStatistics, FAULT_LATCHED, Inlet, JointSetpoint, JointState, JointStreamState, MessageError,
-    Outlet, Services, Shutdown, Sleeper, Stamp, Wake, open_node,
+    Outlet, Services, Shutdown, Sleeper, Stamp, open_node,
 };
 
 use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realtime};
@@ -37,12 +33,14 @@ pub enum ProcessError {
     ConfigFile(#[from] ConfigFileError),
     #[error("--namespace {namespace:?}: {problem}")]
     Namespace { namespace: String, problem: String },
-    #[error("CAN interface {interface:?}: {source}")]
-    Open { interface: String, source: CanError },
-    #[error("bringing up the drives on {interface:?}: {source}")]
+    // The causes are part of the message, not `source`s: the process prints the error
+    // with its chain of sources, which would repeat them.
+    #[error("CAN interface {interface:?}: {error}")]
+    Open { interface: String, error: CanError },
+    #[error("bringing up the drives on {interface:?}: {error}")]
     BringUp {
         interface: String,
-        source: BringUpError,
+        error: BringUpError,
     },
     #[error("bus cycle: {0}")]
     Bus(#[from] CanError),
@@ -61,11 +59,12 @@ pub struct RunStats {
     /// Set points merged into a later one before their cycle (a burst: one cycle carries
     /// the sum of their increments).
     pub merged: u64,
-    /// Cycles run at once on a set point's arrival (frame-synchronous); the rest ran on the
-    /// timer.
-    pub triggered: u64,
+    /// Set points refused as implausible (each stops the stream).
+    pub refused: u64,
     /// Cycles of the controlled stop at shutdown.
     pub stop_cycles: u64,
+    /// Every drive reached Ready to Switch On after the stop (power stage off).
+    pub disabled: bool,
     /// The drives' answer times over the run (SYNC to the last TPDO).
     pub answers: crate::master::AnswerTimes,
 }
@@ -74,8 +73,14 @@ impl std::fmt::Display for RunStats {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "cycles={} triggered={} received={} merged={} stop_cycles={}; drives answered {}",
-            self.cycles, self.triggered, self.received, self.merged, self.stop_cycles, self.answers
+            "cycles={} received={} merged={} refused={} stop_cycles={} disabled={}; drives answered {}",
+            self.cycles,
+            self.received,
+            self.merged,
+            self.refused,
+            self.stop_cycles,
+            self.disabled,
+            self.answers
         )
     }
 }
@@ -90,6 +95,7 @@ fn stream_code(stream: StreamState) -> u32 {
         StreamState::Fresh => JointStreamState::Fresh,
         StreamState::Holding => JointStreamState::Holding,
         StreamState::Stopped => JointStreamState::Stopped,
+        StreamState::Refused => JointStreamState::Refused,
     };
     state as u32
 }
@@ -114,11 +120,17 @@ fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow
             missed_cycles: states.bus.overruns + states.bus.incomplete_cycles,
             overruns: states.bus.overruns,
             bus_off: 0,
-            reserved: 0,
+            warnings: states.bus.warnings.min(u64::from(u32::MAX)) as u32,
         },
         end_to_end: latency.statistics(),
         ..JointState::default()
     };
+    if let Some(refusal) = states.refusal {
+        message.refused_sequence = refusal.sequence;
+        message.refused_joint = refusal.joint as u32;
+        message.refused_increment = refusal.increment;
+        message.refused_limit = refusal.limit;
+    }
     for joint in 0..states.joints.min(MAX_JOINTS) {
         message.positions[joint] = states.position[joint];
         message.statuswords[joint] = states.statusword[joint];
@@ -167,10 +179,15 @@ fn take_set_points<T: CanTransport>(
             session: set_point.session,
             session_start_ns: set_point.session_start_ns,
             capture_time_ns: set_point.stamp.capture_time_ns,
+            span_ns: set_point.period_ns,
             increments,
         });
         match submitted {
             Submitted::Ignored => continue,
+            Submitted::Refused => {
+                stats.refused += 1;
+                continue;
+            }
             Submitted::Merged => stats.merged += 1,
             Submitted::Pending => {}
         }
@@ -179,53 +196,9 @@ fn take_set_points<T: CanTransport>(
     Ok(newest)
 }
 
-/// How the next cycle starts.
-enum Trigger {
-    /// On the free-running timer (sleeps to its deadline).
-    Timer,
-    /// Now: a set point came (frame-synchronous cycle).
-    SetPoint,
-    /// Shutdown was signalled while waiting: go to the controlled stop.
-    Shutdown,
-}
-
-/// Frame-synchronous wait: sleeps (ppoll, no polling) until a set point is there and the last
-/// SYNC is at least `spacing_ns` old, or until the timer's fallback deadline.
-fn await_set_point<T: CanTransport>(
-    driver: &mut JointDriver<T>,
-    sleeper: &mut Sleeper<'_>,
-    take: &mut impl FnMut(&mut JointDriver<T>) -> Result<(), ProcessError>,
-    spacing_ns: u64,
-) -> Result<Trigger, ProcessError> {
-    let fallback_ns = driver.master().next_deadline_ns();
-    let earliest_ns = driver.master().last_sync_ns() + spacing_ns;
-    loop {
-        take(driver)?;
-        let now = driver.now_ns();
-        if driver.has_pending() && now >= earliest_ns {
-            return Ok(Trigger::SetPoint);
-        }
-        if now >= fallback_ns {
-            return Ok(Trigger::Timer);
-        }
-        // A set point before the minimum spacing waits for it (later ones merge into it).
-        let until = if driver.has_pending() {
-            earliest_ns.min(fallback_ns)
-        } else {
-            fallback_ns
-        };
-        if let Wake::Shutdown = sleeper.wait(Duration::from_nanos(until - now))? {
-            return Ok(Trigger::Shutdown);
-        }
-    }
-}
-
-/// Runs the cycle until `shutdown`, then stops the joints under control and returns. While
-/// the stream takes set points ([`JointDriver::set_points_trigger`], and
-/// `stream.frame_synchronous`), a set point's arrival runs the cycle
-/// at once; otherwise, and as the fallback, the timer does (see docs/joints.md,
-/// "Frame-synchronous cycle"). The set-point wait sleeps in real time, so the master's clock
-/// must be CLOCK_MONOTONIC ([`MonotonicClock`]) unless `stream.frame_synchronous` is off.
+/// Runs the cycle until `shutdown`, then stops the joints under control and returns. Each
+/// cycle sleeps to its deadline, takes the set points that came meanwhile, and runs (see
+/// docs/joints.md, "The bus cycle").
 ///
 /// Restart safety: set points of a session that began before this call are never followed
 /// (a restarted driver holds until the operator's next `start`). `supervisor` gets a beat
@@ -244,19 +217,17 @@ pub fn run_driver<T: CanTransport>(
     let mut latency = LatencyWindow::new(LATENCY_WINDOW);
     let mut applied = Stamp::default();
     let mut submitted: Option<(u64, Stamp)> = None;
-    let config = driver.master().config();
-    let stop_bound = stop_cycle_bound(config);
-    let frame_synchronous = config.stream.frame_synchronous;
-    let grace_ns = config.fallback_grace_ns();
-    let spacing_ns = config.min_sync_spacing_ns();
+    let stop_bound = stop_cycle_bound(driver.master().config());
     let joints = driver.master().joints();
     let set_point_service = vservo_messages::names::JOINT_SETPOINTS;
+    // The listener's notifications are only drained: the timer, not the set points, runs
+    // the cycle.
     let mut sleeper = Sleeper::new(shutdown);
     sleeper.attach(&set_points.listener)?;
     loop {
         supervisor.beat();
+        let deadline_ns = driver.await_deadline();
         let stopping = shutdown.requested();
-        let mut trigger = Trigger::Timer;
         if stopping {
             if stats.stop_cycles == 0 {
                 tracing::info!("shutdown requested: controlled stop");
@@ -264,32 +235,15 @@ pub fn run_driver<T: CanTransport>(
             }
             driver.stop();
         } else {
-            let mut take = |driver: &mut JointDriver<T>| {
-                if let Some(newest) =
-                    take_set_points(set_points, set_point_service, driver, &mut stats)?
-                {
-                    submitted = Some(newest);
-                }
-                Ok(())
-            };
-            if frame_synchronous && driver.set_points_trigger() {
-                trigger = await_set_point(driver, &mut sleeper, &mut take, spacing_ns)?;
-            } else {
-                sleeper.drain()?;
-                take(driver)?;
-            }
-            if let Trigger::Shutdown = trigger {
-                continue;
+            sleeper.drain()?;
+            if let Some(newest) =
+                take_set_points(set_points, set_point_service, driver, &mut stats)?
+            {
+                submitted = Some(newest);
             }
         }
         let before = driver.states().latency.count;
-        let states = match trigger {
-            Trigger::SetPoint => {
-                stats.triggered += 1;
-                *driver.cycle_now(grace_ns)?
-            }
-            _ => *driver.cycle()?,
-        };
+        let states = *driver.run_cycle(deadline_ns)?;
         stats.cycles += 1;
         shown.record(&states);
         if states.latency.count > before {
@@ -308,6 +262,15 @@ pub fn run_driver<T: CanTransport>(
                 if !still {
                     tracing::warn!("joints still moving after {stop_bound} stop cycles");
                 }
+                // At rest: power stages off, so the arm is not left enabled until the
+                // drives' heartbeat consumers notice the master is gone.
+                stats.disabled = driver.disable_drives()?;
+                if !stats.disabled {
+                    tracing::warn!(
+                        "not every drive followed Shutdown: left to its heartbeat consumer"
+                    );
+                }
+                states_out.send_copy(joint_state(driver.states(), applied, &mut latency))?;
                 stats.answers = driver.master().stats().answers;
                 return Ok(stats);
             }
@@ -347,6 +310,9 @@ impl Shown {
             Some(JointStreamState::Fresh) => "following set points",
             Some(JointStreamState::Holding) => "holding (stale set points)",
             Some(JointStreamState::Stopped) => "stopped (operator start resumes)",
+            Some(JointStreamState::Refused) => {
+                "IMPLAUSIBLE SET POINT REFUSED, stopped (operator start resumes)"
+            }
         };
         format!(
             "{}; {stream}; cycle {rate_hz:.0} Hz; {} overruns{}",
@@ -376,16 +342,16 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
     let services = Services::new(&node, &config.namespace);
     let set_points = services.joint_setpoints()?.inlet()?;
     let states_out = services.joint_states()?.outlet()?;
-    let bus = open_transport(&config.interface).map_err(|source| ProcessError::Open {
+    let bus = open_transport(&config.interface).map_err(|error| ProcessError::Open {
         interface: config.interface.clone(),
-        source,
+        error,
     })?;
     // On the thread that runs the cycle, before bring-up so it is real-time as well.
     apply_realtime(&config.realtime);
     let master = Master::bring_up(config.joints.clone(), bus, Box::new(MonotonicClock)).map_err(
-        |source| ProcessError::BringUp {
+        |error| ProcessError::BringUp {
             interface: config.interface.clone(),
-            source,
+            error,
         },
     )?;
     tracing::info!(

@@ -80,3 +80,22 @@ fn late_answers_count_once_per_cycle() {
 fn answers_queued_while_the_master_stalled_count() {
     scenarios::answers_queued_while_the_master_stalled_count("crs-a465.toml", 50, bus());
 }
+
+#[test]
+fn a_set_point_is_spread_over_its_span() {
+    scenarios::a_set_point_is_spread_over_its_span("crs-a255.toml", WINDOW_MS, bus());
+}
+
+#[test]
+fn an_implausible_set_point_is_refused_and_the_arm_stops() {
+    scenarios::an_implausible_set_point_is_refused_and_the_arm_stops(
+        "crs-a465.toml",
+        WINDOW_MS,
+        bus(),
+    );
+}
+
+#[test]
+fn bring_up_configures_real_drives() {
+    scenarios::bring_up_configures_real_drives("crs-a255.toml", WINDOW_MS, bus());
+}

@@ -13,6 +13,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use vservo_can::{ShmBusMember, bus_path};
+use vservo_canopen::state::DriveState;
 use vservo_joints::clock::MonotonicClock;
 use vservo_joints::config::JointsConfig;
 use vservo_joints_rig::{Children, Controller, Stream, follow_hold_stop};
@@ -130,12 +131,17 @@ fn joint_process_follows_set_points_stops_on_a_stale_stream_and_exits_on_sigterm
         );
     }
 
-    // SIGTERM: a controlled stop, exit 0; the drives still hold, enabled, where it left them.
+    // SIGTERM: a controlled stop, then Shutdown: exit 0, the drives hold where it left them
+    // with their power stages off (Ready to Switch On), not left enabled.
     let (status, stdout) = children.terminate("vservo-joints", PATIENCE);
     assert!(status.success(), "vservo-joints: {status:?} {stdout}");
-    assert!(stdout.contains("vservo-joints: cycles="), "{stdout}");
+    assert!(
+        stdout.contains("vservo-joints: cycles=") && stdout.contains("disabled=true"),
+        "{stdout}"
+    );
     for (joint, amplifier) in rig.drives.amplifiers.into_iter().enumerate() {
         let status = amplifier.status();
+        assert_eq!(status.state, DriveState::ReadyToSwitchOn, "joint {joint}");
         let actual = rig.joints_config.joints[joint].to_rad(status.actual);
         assert!(
             (actual - run.at_stop.positions[joint]).abs() < 1e-4,
@@ -177,11 +183,12 @@ fn a_bad_config_is_one_line_and_exit_1() {
 }
 
 /// Set points at the camera's steady 100 Hz, as the controller publishes them: the process
-/// runs its cycle on their arrival, so capture → CAN write (the `end_to_end` it publishes) is
-/// the wake-up and the RPDO writes, not the wait for a free-running timer. Figures printed;
-/// the assertion (p50 below half a period) stays robust on a loaded machine.
+/// takes them at each deadline of its own bus cycle, so capture → CAN write (the
+/// `end_to_end` it publishes) is at most one bus period plus the RPDO writes — half a
+/// period on average, since the camera's phase is unrelated. Figures printed; the assertion
+/// (p50 below one bus period) stays robust on a loaded machine.
 #[test]
-fn steady_set_points_are_written_within_a_fraction_of_a_period() {
+fn steady_set_points_are_written_within_one_bus_period() {
     const STEADY: u64 = 150;
     let rig = Rig::new("steady");
     let Rig {
@@ -190,6 +197,7 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
         ..
     } = rig;
     let period = joints_config.cycle_ns();
+    let frame_ns = 10_000_000;
 
     let mut controller = Controller::open("joints-steady-controller", namespace, PATIENCE);
     let mut children = Children::default();
@@ -197,13 +205,13 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
     while !controller.receive(Duration::from_secs(5)) {}
 
     let clock = MonotonicClock;
-    let mut next = monotonic_now_ns() + 4_300_000;
+    let mut next = monotonic_now_ns() + 3_700_000;
     let mut published = vec![0u64; STEADY as usize + 1];
     for sequence in 1..=STEADY {
         vservo_joints::clock::Clock::sleep_until_ns(&clock, next);
         published[sequence as usize] =
-            controller.publish((0, 0), sequence, JOINTS, INCREMENT_RAD / 5.0);
-        next += period;
+            controller.publish_over((0, 0), sequence, JOINTS, INCREMENT_RAD / 5.0, frame_ns);
+        next += frame_ns;
         controller.collect();
     }
     while controller.last().applied.sequence != STEADY {
@@ -238,8 +246,8 @@ fn steady_set_points_are_written_within_a_fraction_of_a_period() {
         "most set points are applied: {}",
         latencies.len()
     );
-    assert!(quantile(0.5) < period / 2, "{latencies:?}");
-    assert!(last.end_to_end.p50_ns < period / 2, "{:?}", last.end_to_end);
+    assert!(quantile(0.5) < period, "{latencies:?}");
+    assert!(last.end_to_end.p50_ns < period, "{:?}", last.end_to_end);
 
     let (status, stdout) = children.terminate("vservo-joints", PATIENCE);
     assert!(status.success(), "vservo-joints: {status:?} {stdout}");

@@ -11,7 +11,7 @@ use vservo_canopen::nmt;
 use vservo_canopen::pdo::{Emergency, Rpdo1, Tpdo1};
 use vservo_canopen::sdo::{self, Address, Request, Value};
 use vservo_joints::MAX_JOINTS;
-use vservo_joints::driver::SetPoint;
+use vservo_joints::driver::{SetPoint, Submitted};
 use vservo_joints::motion::{Motion, MotionLimits};
 
 fn wild_value(rng: &mut StdRng) -> f64 {
@@ -174,20 +174,47 @@ fn no_set_point_stream_drives_a_command_beyond_the_limits() {
     let dt = cell.config.cycle_s();
     let mut rng = StdRng::seed_from_u64(4);
     let mut previous = *driver.states();
+    let mut refused = 0;
+    let mut at_a_limit = false;
+    // Each joint drives towards one end at 90 % of its velocity limit (plausible set points
+    // that integrate into goals at the limits), flipping now and then; a third of the
+    // set points carry a wild value on one joint instead.
+    let mut direction = [1.0f64; MAX_JOINTS];
     for sequence in 1..=600u64 {
         if rng.random_bool(0.7) {
+            let span_ns = cell.config.cycle_ns() * rng.random_range(1..4);
+            let span_s = span_ns as f64 * 1e-9;
             let mut increments = [0.0; MAX_JOINTS];
-            for increment in increments.iter_mut().take(n) {
-                *increment = wild_value(&mut rng);
+            for joint in 0..n {
+                if rng.random_bool(0.02) {
+                    direction[joint] = -direction[joint];
+                }
+                increments[joint] =
+                    direction[joint] * 0.9 * cell.config.joints[joint].max_velocity * span_s;
+            }
+            if rng.random_bool(0.3) {
+                increments[rng.random_range(0..n)] = wild_value(&mut rng);
             }
             let capture_time_ns = driver.now_ns();
-            driver.submit(SetPoint {
+            let submitted = driver.submit(SetPoint {
                 session: 0,
                 session_start_ns: 0,
                 sequence: rng.random_range(sequence.saturating_sub(3)..=sequence),
                 capture_time_ns,
+                span_ns,
                 increments,
             });
+            if submitted == Submitted::Refused {
+                // Refused for cause: a non-finite increment or one beyond the velocity limit.
+                let refusal = driver.refusal().expect("a refusal is reported");
+                assert!(
+                    !refusal.increment.is_finite() || refusal.increment.abs() > refusal.limit,
+                    "{refusal:?}"
+                );
+                refused += 1;
+                // Keep the stream going, so the rest of the run still exercises the limits.
+                driver.resume();
+            }
         }
         let states = *driver.cycle().unwrap();
         assert_eq!(states.fault, None, "cycle {sequence}");
@@ -196,6 +223,9 @@ fn no_set_point_stream_drives_a_command_beyond_the_limits() {
             let eps = 1e-9;
             assert!(states.commanded[joint] >= limits.lower);
             assert!(states.commanded[joint] <= limits.upper);
+            let margin = 0.01 * (limits.upper - limits.lower);
+            at_a_limit |= states.commanded[joint] < limits.lower + margin
+                || states.commanded[joint] > limits.upper - margin;
             let step = states.commanded[joint] - previous.commanded[joint];
             assert!(step.abs() <= limits.max_velocity * dt + eps);
             let dv = states.velocity[joint] - previous.velocity[joint];
@@ -215,4 +245,6 @@ fn no_set_point_stream_drives_a_command_beyond_the_limits() {
         assert!(status.max_target <= limits.to_counts(limits.upper));
         assert!(status.syncs > 600);
     }
+    assert!(refused > 20, "wild values were refused: {refused}");
+    assert!(at_a_limit, "the stream drove a joint to its limit");
 }

@@ -212,7 +212,11 @@ pub struct JointSetpoint {
     /// joint driver refuses a session that began before it took over, so a restarted driver
     /// never moves by itself.
     pub session_start_ns: u64,
-    /// Increments for this cycle (rad for revolute, cm for prismatic joints).
+    /// The time the increments span (ns): the controller's period. The joint driver spreads
+    /// them over the bus cycles of that span and refuses increments faster than a joint's
+    /// velocity limit over it; 0: one bus cycle.
+    pub period_ns: u64,
+    /// Increments for this period (rad for revolute, cm for prismatic joints).
     pub increments: [f64; MAX_JOINTS],
 }
 
@@ -231,7 +235,8 @@ pub struct BusStatistics {
     pub overruns: u64,
     /// 1 when the controller is bus-off.
     pub bus_off: u32,
-    pub reserved: u32,
+    /// Times a drive raised its statusword warning bit (counted, not a fault).
+    pub warnings: u32,
 }
 
 /// Latency distribution of one stage over a sliding window (ns).
@@ -275,6 +280,13 @@ pub struct JointState {
     pub bus: BusStatistics,
     /// Capture → CAN write latency.
     pub end_to_end: LatencyStatistics,
+    /// With [`JointStreamState::Refused`]: the set point refused, its joint, the increment
+    /// asked for and the largest the joint's velocity limit allowed (rad / cm).
+    pub refused_sequence: u64,
+    pub refused_joint: u32,
+    pub reserved_refusal: u32,
+    pub refused_increment: f64,
+    pub refused_limit: f64,
 }
 
 /// The joint driver's supervision of the set-point stream (`JointState::stream_state`).
@@ -289,6 +301,9 @@ pub enum JointStreamState {
     Holding = 2,
     /// Stale beyond the stop time-out: controlled stop, set points ignored.
     Stopped = 3,
+    /// An implausible set point (non-finite, or faster than a joint's velocity limit) was
+    /// refused: controlled stop, set points ignored until the operator's next `start`.
+    Refused = 4,
 }
 
 impl JointStreamState {
@@ -298,6 +313,7 @@ impl JointStreamState {
             1 => Some(Self::Fresh),
             2 => Some(Self::Holding),
             3 => Some(Self::Stopped),
+            4 => Some(Self::Refused),
             _ => None,
         }
     }
@@ -622,10 +638,11 @@ mod tests {
             JointStreamState::Fresh,
             JointStreamState::Holding,
             JointStreamState::Stopped,
+            JointStreamState::Refused,
         ] {
             assert_eq!(JointStreamState::from_code(state as u32), Some(state));
         }
-        assert_eq!(JointStreamState::from_code(4), None);
+        assert_eq!(JointStreamState::from_code(5), None);
     }
 
     #[test]

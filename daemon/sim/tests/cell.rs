@@ -99,10 +99,15 @@ fn object_in_base(config: &CellConfig, truth: &SimTruth) -> Isometry3<f64> {
 /// One bus cycle with a set point towards `goal`, as the visual loop sends every frame.
 fn track(driver: &mut JointDriver<UserBusMember>, goal: &[f64]) -> JointStates {
     let states = *driver.states();
+    let config = driver.master().config();
     let mut increments = [0.0; MAX_JOINTS];
+    // Spread over enough cycles to be within every joint's velocity limit.
+    let mut cycles: f64 = 1.0;
     for joint in 0..states.joints {
-        // Increments add to the driver's goal (docs/joints.md).
-        increments[joint] = goal[joint] - states.goal[joint];
+        // Increments add to where the driver's goal is going (docs/joints.md).
+        increments[joint] = goal[joint] - (states.goal[joint] + states.remaining[joint]);
+        let per_cycle = config.joints[joint].max_velocity * config.cycle_s();
+        cycles = cycles.max((increments[joint].abs() / per_cycle).ceil());
     }
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
@@ -110,6 +115,7 @@ fn track(driver: &mut JointDriver<UserBusMember>, goal: &[f64]) -> JointStates {
         session_start_ns: 0,
         sequence: states.last_sequence.map_or(1, |s| s + 1),
         capture_time_ns,
+        span_ns: cycles as u64 * config.cycle_ns(),
         increments,
     });
     *driver.cycle().unwrap()
@@ -156,7 +162,9 @@ fn the_truth_follows_the_drives_moved_by_the_joint_master() {
     let roll = 0.3;
     let mut goal = config.start_joints.clone();
     goal[5] += roll;
-    for _ in 0..120 {
+    // 1.2 s of cycles: the move and the servo lag's settling.
+    let cycles = (1.2 / driver.master().config().cycle_s()).ceil() as usize;
+    for _ in 0..cycles {
         let states = track(&mut driver, &goal);
         assert_eq!(states.fault, None, "{states:?}");
     }

@@ -44,10 +44,10 @@ fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
         let middle = 0.5 * (config.joints[joint].lower + config.joints[joint].upper);
         assert!((driver.states().position[joint] - middle).abs() < 1e-4);
     }
-    // One 0.05 rad step, then empty set points every cycle (as the visual loop sends) while
-    // the command arrives and the servo lag settles.
+    // One 0.05 rad step over 20 cycles, then empty set points every cycle (as the visual
+    // loop sends) while the command arrives and the servo lag settles.
     let moves = config.joints.len();
-    for sequence in 1..=40 {
+    for sequence in 1..=80 {
         let mut increments = [0.0; MAX_JOINTS];
         if sequence == 1 {
             increments[..moves].fill(0.05);
@@ -58,6 +58,11 @@ fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
             session_start_ns: 0,
             sequence,
             capture_time_ns,
+            span_ns: if sequence == 1 {
+                20 * config.cycle_ns()
+            } else {
+                0
+            },
             increments,
         });
         driver.cycle().unwrap();

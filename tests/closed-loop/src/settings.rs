@@ -162,8 +162,7 @@ impl CellSettings {
     /// - the bus: the cell's `bus.interface`;
     /// - `rate_hz` (a factor k = shipped rate / new rate): the cell's `sim.rate_hz`, the
     ///   camera's `sim.frames_per_second`, the tracker's `tracker.period_s`, the controller's
-    ///   `loop.period_s`, the cell's `drives.cycle_ms` and its `drives.stream`
-    ///   `fallback_grace_us`/`min_sync_spacing_us` (× k); and the dynamics slowed alike (slow
+    ///   `loop.period_s`, the cell's `drives.cycle_ms` (× k); and the dynamics slowed alike (slow
     ///   motion: each frame sees the image motion, each cycle the joint motion, of the
     ///   shipped rate, so the tracker's windows stay as shipped): the laws' `gain` and
     ///   `object_velocity_sigma` (÷ k), the controller's `safety.velocity_scale` (÷ k) and
@@ -229,14 +228,6 @@ impl CellSettings {
             Override::new("cell.bus.interface", bus.clone()),
             Override::new("cell.sim.rate_hz", rate),
             Override::new("cell.drives.cycle_ms", whole(cycle_ms)),
-            Override::new(
-                "cell.drives.stream.fallback_grace_us",
-                whole(shipped.fallback_grace_ns() as f64 * 1e-3 * k),
-            ),
-            Override::new(
-                "cell.drives.stream.min_sync_spacing_us",
-                whole(shipped.min_sync_spacing_ns() as f64 * 1e-3 * k),
-            ),
         ];
         if let Some(lag) = sim.servo_lag_s {
             set.push(Override::new("cell.sim.servo_lag_s", lag * k));
@@ -438,13 +429,11 @@ mod tests {
         assert_eq!(sim.rate_hz, 25.0);
         assert_eq!(sim.servo_lag_s, Some(0.08));
         let joints = &settings.joints;
-        assert_eq!(joints.cycle_ms, 40);
-        assert_eq!(joints.fallback_grace_ns(), 10_000_000);
-        assert_eq!(joints.min_sync_spacing_ns(), 20_000_000);
-        assert_eq!(joints.stream.stale_cycles, 25);
+        assert_eq!(joints.cycle_ms, 20);
+        assert_eq!(joints.stream.stale_cycles, 50);
         assert_eq!(joints.stream.stop_after_ms, 1000);
-        assert_eq!(joints.timeouts.tpdo_window_ms, 20);
-        assert_eq!(joints.timeouts.missing_tpdo_cycles, 25);
+        assert_eq!(joints.timeouts.tpdo_window_ms, 10);
+        assert_eq!(joints.timeouts.missing_tpdo_cycles, 50);
         assert_eq!(joints.heartbeat.drive_consumer_ms, 1000);
         assert_eq!(joints.heartbeat.master_producer_ms, 50);
         assert!(

@@ -32,7 +32,7 @@ use vservo_joints::config::JointsConfig;
 use vservo_messages::JointStreamState;
 
 /// The cell's rate in the guest at speed factor 1 (shipped: 100 Hz): frames, tracker and
-/// control period, bus cycle (100 ms) and truth, and its motion ten times slower. A guest of
+/// control period, bus cycle (50 ms) and truth, and its motion ten times slower. A guest of
 /// factor 1 renders about 11 frames/s: at 10 Hz the camera keeps up with most ticks.
 const BASE_RATE_HZ: f64 = 10.0;
 /// Stalls the cell's time-outs ride through at factor 1 (heartbeats, TPDO misses, stale

@@ -51,6 +51,8 @@ on_vcan! {
     joints_apply_increments_in_full_on_vcan => a_stream_of_increments_is_applied_in_full("crs-a465.toml");
     joints_count_late_answers_once_per_cycle_on_vcan => late_answers_count_once_per_cycle("crs-a465.toml");
     joints_count_answers_queued_while_the_master_stalled_on_vcan => answers_queued_while_the_master_stalled_count("crs-a465.toml");
+    joints_refuse_an_implausible_set_point_on_vcan => an_implausible_set_point_is_refused_and_the_arm_stops("crs-a465.toml");
+    joints_bring_up_configures_real_drives_on_vcan => bring_up_configures_real_drives("crs-a255.toml");
 }
 
 #[test]

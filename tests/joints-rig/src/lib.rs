@@ -115,6 +115,19 @@ impl Controller {
         joints: usize,
         increment: f64,
     ) -> u64 {
+        self.publish_over(session, sequence, joints, increment, 0)
+    }
+
+    /// [`publish`](Self::publish) with increments spanning `period_ns` (the controller's
+    /// period: the driver spreads them over it).
+    pub fn publish_over(
+        &self,
+        session: (u32, u64),
+        sequence: u64,
+        joints: usize,
+        increment: f64,
+        period_ns: u64,
+    ) -> u64 {
         let now = monotonic_now_ns();
         let mut set_point = JointSetpoint {
             stamp: Stamp {
@@ -126,6 +139,7 @@ impl Controller {
             count: joints as u32,
             session: session.0,
             session_start_ns: session.1,
+            period_ns,
             ..JointSetpoint::default()
         };
         set_point.increments[..joints].fill(increment);

@@ -141,15 +141,19 @@ pub fn follows_a_trajectory<T: CanTransport + Send + 'static>(
         if k % 3 == 1 && k < 200 {
             sequence += 1;
             let mut increments = [0.0; MAX_JOINTS];
+            let states = driver.states();
             for (joint, increment) in increments.iter_mut().enumerate().take(n) {
-                *increment = reference(k + 2, joint) - driver.states().goal[joint];
+                *increment =
+                    reference(k + 2, joint) - (states.goal[joint] + states.remaining[joint]);
             }
             let capture_time_ns = driver.now_ns();
+            // A visual loop at a third of the bus rate: each set point spread over 3 cycles.
             driver.submit(SetPoint {
                 session: 0,
                 session_start_ns: 0,
                 sequence,
                 capture_time_ns,
+                span_ns: 3 * cell.config.cycle_ns(),
                 increments,
             });
         }
@@ -198,9 +202,14 @@ pub fn track<T: CanTransport>(
     goal: &[f64; MAX_JOINTS],
 ) -> vservo_joints::driver::JointStates {
     let states = *driver.states();
+    let config = driver.master().config();
     let mut increments = [0.0; MAX_JOINTS];
+    // The shortest whole number of cycles over which every increment is plausible.
+    let mut cycles: f64 = 1.0;
     for joint in 0..states.joints {
-        increments[joint] = goal[joint] - states.goal[joint];
+        increments[joint] = goal[joint] - (states.goal[joint] + states.remaining[joint]);
+        let per_cycle = config.joints[joint].max_velocity * config.cycle_s();
+        cycles = cycles.max((increments[joint].abs() / per_cycle).ceil());
     }
     let capture_time_ns = driver.now_ns();
     driver.submit(SetPoint {
@@ -208,9 +217,33 @@ pub fn track<T: CanTransport>(
         session_start_ns: 0,
         sequence: states.last_sequence.map_or(1, |s| s + 1),
         capture_time_ns,
+        span_ns: cycles as u64 * config.cycle_ns(),
         increments,
     });
     *driver.cycle().unwrap()
+}
+
+/// A set point that moves `joint` by `fraction` of what its velocity limit allows over a
+/// span of `cycles` bus cycles (plausible for `fraction` ≤ 1).
+pub fn long_set_point<T: CanTransport>(
+    driver: &JointDriver<T>,
+    sequence: u64,
+    joint: usize,
+    fraction: f64,
+    cycles: u64,
+) -> SetPoint {
+    let config = driver.master().config();
+    let span_ns = cycles * config.cycle_ns();
+    let mut increments = [0.0; MAX_JOINTS];
+    increments[joint] = fraction * config.joints[joint].max_velocity * span_ns as f64 * 1e-9;
+    SetPoint {
+        session: 0,
+        session_start_ns: 0,
+        sequence,
+        capture_time_ns: driver.now_ns(),
+        span_ns,
+        increments,
+    }
 }
 
 /// Runs cycles until a fault or `max_cycles`; returns the fault.
@@ -237,7 +270,7 @@ pub fn detects_injected_faults_and_recovers<T: CanTransport + Send + 'static>(
         .cycles_for_ms(cell.config.heartbeat.master_consumer_ms.into());
     type Check = fn(&FaultReason) -> bool;
     type Case = (&'static str, fn(&mut Injection), Check, u64);
-    let cases: [Case; 5] = [
+    let cases: [Case; 4] = [
         (
             "emergency",
             |i| i.emergency = Some(0x2310),
@@ -248,12 +281,6 @@ pub fn detects_injected_faults_and_recovers<T: CanTransport + Send + 'static>(
             "fault bit",
             |i| i.trip_fault = true,
             |r| matches!(r, FaultReason::DriveFault { statusword } if statusword & 0x08 != 0),
-            2,
-        ),
-        (
-            "warning bit",
-            |i| i.warning = true,
-            |r| matches!(r, FaultReason::DriveWarning { .. }),
             2,
         ),
         (
@@ -269,6 +296,17 @@ pub fn detects_injected_faults_and_recovers<T: CanTransport + Send + 'static>(
             0,
         ),
     ];
+    // The warning bit is no fault: counted once per raising, the drive keeps running.
+    cell.drives.amplifiers[0].inject(|i| i.warning = true);
+    for _ in 0..5 {
+        let states = driver.cycle().unwrap();
+        assert_eq!(states.fault, None, "a warning is not a fault");
+    }
+    let states = *driver.states();
+    assert_eq!(states.bus.warnings, 1, "{:?}", states.bus);
+    assert_ne!(states.statusword[0] & 0x80, 0, "the warning bit is shown");
+    assert_eq!(states.mode, MasterMode::Operational);
+    cell.drives.amplifiers[0].inject(|i| *i = Injection::default());
     for (case, (name, inject, check, within)) in cases.into_iter().enumerate() {
         let joint = (case + 1) % n;
         for _ in 0..3 {
@@ -412,7 +450,9 @@ fn recover<T: CanTransport>(driver: &mut JointDriver<T>, cell: &Cell<T>) {
     let start = driver.states().commanded;
     let mut goal = start;
     goal[..n].iter_mut().for_each(|q| *q += 0.01);
-    for _ in 0..20 {
+    // 200 ms: the servo lag settles.
+    let settle_cycles = (0.2 / cell.config.cycle_s()).ceil() as usize;
+    for _ in 0..settle_cycles {
         let fault = track(driver, &goal).fault;
         assert_eq!(fault, None);
     }
@@ -506,7 +546,7 @@ pub fn bring_up_reports_refusals<T: CanTransport + Send + 'static>(
     });
     match Master::bring_up(config, bus, Box::new(cell.clock.clone())) {
         Err(BringUpError::Sdo {
-            source:
+            error:
                 SdoError::Aborted {
                     address: a,
                     code: AbortCode::DEVICE_STATE,
@@ -534,6 +574,7 @@ pub fn drives_stop_when_the_master_falls_silent<T: CanTransport + Send + 'static
         session_start_ns: 0,
         sequence: 1,
         capture_time_ns,
+        span_ns: 100 * cell.config.cycle_ns(),
         increments,
     });
     for _ in 0..10 {
@@ -603,6 +644,7 @@ pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'stati
             session_start_ns: 0,
             sequence,
             capture_time_ns,
+            span_ns: 0,
             increments,
         });
         // Every third set point comes with the next before a cycle (a burst): merged,
@@ -629,6 +671,7 @@ pub fn a_stream_of_increments_is_applied_in_full<T: CanTransport + Send + 'stati
             session_start_ns: 0,
             sequence: set_points,
             capture_time_ns,
+            span_ns: 0,
             increments: [1.0; MAX_JOINTS],
         }),
         Submitted::Ignored
@@ -659,18 +702,13 @@ pub fn a_hold_drops_the_rest_of_the_goal<T: CanTransport + Send + 'static>(
     window_ms: u64,
     open: impl FnMut() -> T + 'static,
 ) {
-    let (_cell, mut driver) = bring_up(config(config_name, window_ms), open);
+    let (cell, mut driver) = bring_up(config(config_name, window_ms), open);
     let start = driver.states().commanded[0];
-    let mut increments = [0.0; MAX_JOINTS];
-    increments[0] = 2.0; // far more than the stale limit's cycles can cover
-    let capture_time_ns = driver.now_ns();
-    driver.submit(SetPoint {
-        session: 0,
-        session_start_ns: 0,
-        sequence: 1,
-        capture_time_ns,
-        increments,
-    });
+    // Spread over far more cycles than the stale limit.
+    let span_cycles = 20 * u64::from(cell.config.stream.stale_cycles);
+    let set_point = long_set_point(&driver, 1, 0, 0.9, span_cycles);
+    let whole_move = set_point.increments[0];
+    assert_eq!(driver.submit(set_point), Submitted::Pending);
     let mut states = *driver.cycle().unwrap();
     while states.stream != StreamState::Holding {
         states = *driver.cycle().unwrap();
@@ -683,7 +721,14 @@ pub fn a_hold_drops_the_rest_of_the_goal<T: CanTransport + Send + 'static>(
         );
     }
     let rest = states.commanded[0];
-    assert!(rest > start && rest < start + 1.0, "stopped short: {rest}");
+    assert!(
+        rest > start && rest < start + whole_move / 4.0,
+        "stopped short: {rest}"
+    );
+    assert_eq!(
+        states.remaining[0], 0.0,
+        "the rest of the set point dropped"
+    );
     for _ in 0..20 {
         states = *driver.cycle().unwrap();
         assert_eq!(
@@ -703,16 +748,9 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     let (cell, mut driver) = bring_up(config(config_name, window_ms), open);
     let stale = u64::from(cell.config.stream.stale_cycles);
     let stop = stale + cell.config.cycles_for_ms(cell.config.stream.stop_after_ms);
-    let mut increments = [0.0; MAX_JOINTS];
-    increments[0] = 1.0;
-    let capture_time_ns = driver.now_ns();
-    driver.submit(SetPoint {
-        session: 0,
-        session_start_ns: 0,
-        sequence: 7,
-        capture_time_ns,
-        increments,
-    });
+    let far =
+        |driver: &JointDriver<T>, sequence| long_set_point(driver, sequence, 0, 0.9, 10 * stop);
+    driver.submit(far(&driver, 7));
     let dt = cell.config.cycle_s();
     let a = cell.config.joints[0].max_acceleration;
     let mut velocity = 0.0;
@@ -737,25 +775,13 @@ pub fn stale_stream_holds_then_stops<T: CanTransport + Send + 'static>(
     }
     assert_eq!(velocity, 0.0, "stopped");
     let held = driver.states().commanded[0];
-    driver.submit(SetPoint {
-        session: 0,
-        session_start_ns: 0,
-        sequence: 8,
-        capture_time_ns,
-        increments,
-    });
+    driver.submit(far(&driver, 8));
     for _ in 0..5 {
         driver.cycle().unwrap();
     }
     assert_eq!(driver.states().commanded[0], held, "ignored while stopped");
     driver.resume();
-    driver.submit(SetPoint {
-        session: 0,
-        session_start_ns: 0,
-        sequence: 9,
-        capture_time_ns,
-        increments,
-    });
+    driver.submit(far(&driver, 9));
     driver.cycle().unwrap();
     assert_eq!(driver.states().stream, StreamState::Fresh);
     assert!(
@@ -803,4 +829,275 @@ pub fn quick_stop_by_controlword<T: CanTransport + Send + 'static>(
     for joint in 0..states.joints {
         assert!((states.commanded[joint] - states.position[joint]).abs() < 1e-4);
     }
+}
+
+/// A set point is spread evenly over the bus cycles of its span: written from the next
+/// cycle on, the goal advances by an equal share each cycle and ends at the whole increment,
+/// whatever the ratio of the visual loop's period to the bus cycle.
+pub fn a_set_point_is_spread_over_its_span<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let mut config = config(config_name, window_ms);
+    config.stream.stale_cycles = 40;
+    let (_cell, mut driver) = bring_up(config, open);
+    let mut sequence = 0;
+    for cycles in [1u64, 2, 5, 7] {
+        sequence += 1;
+        let set_point = long_set_point(&driver, sequence, 0, 0.5, cycles);
+        let increment = set_point.increments[0];
+        let start = driver.states().goal[0];
+        assert_eq!(driver.submit(set_point), Submitted::Pending);
+        for k in 1..=cycles {
+            let states = *driver.cycle().unwrap();
+            assert_eq!(
+                states.last_sequence,
+                Some(sequence),
+                "written in the next cycle"
+            );
+            let expected = start + increment * k as f64 / cycles as f64;
+            assert!(
+                (states.goal[0] - expected).abs() < 1e-12,
+                "span {cycles}, cycle {k}: goal {} expected {expected}",
+                states.goal[0]
+            );
+        }
+        // Nothing left to spread: the goal stays while the command arrives.
+        let states = *driver.cycle().unwrap();
+        assert!((states.goal[0] - (start + increment)).abs() < 1e-12);
+        assert_eq!(states.remaining[0], 0.0);
+        for _ in 0..20 {
+            driver.cycle().unwrap();
+        }
+    }
+    // A set point before the last one is spread carries the rest into its own span.
+    let first = long_set_point(&driver, sequence + 1, 0, 0.5, 4);
+    let second = long_set_point(&driver, sequence + 2, 0, 0.5, 4);
+    let total = first.increments[0] + second.increments[0];
+    let start = driver.states().goal[0];
+    driver.submit(first);
+    driver.cycle().unwrap();
+    driver.cycle().unwrap();
+    driver.submit(second);
+    for _ in 0..4 {
+        driver.cycle().unwrap();
+    }
+    let goal = driver.states().goal[0];
+    assert!(
+        (goal - (start + total)).abs() < 1e-12,
+        "{goal} vs {}",
+        start + total
+    );
+}
+
+/// An implausible set point — an increment faster than the joint's velocity limit over its
+/// span (1 rad, 1e12 rad) or non-finite — is refused: nothing of it reaches the goal, the
+/// stream stops with the joint and value named, the joints ramp to rest within their
+/// acceleration limits, and later set points of the same session are ignored until a new
+/// operator session.
+pub fn an_implausible_set_point_is_refused_and_the_arm_stops<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let (cell, mut driver) = bring_up(config(config_name, window_ms), open);
+    let dt = cell.config.cycle_s();
+    let frame_ns = 2 * cell.config.cycle_ns();
+    let mut sequence = 0;
+    let cases = [(1, 1.0), (0, 1e12), (2, f64::NAN), (1, -f64::INFINITY)];
+    for (session, (joint, bad)) in (11..).zip(cases) {
+        // Moving: a steady stream at half the velocity limit, a session of its own.
+        let session_start_ns = driver.now_ns();
+        let set_point = |driver: &JointDriver<T>, sequence, increment: f64| {
+            let mut increments = [0.0; MAX_JOINTS];
+            increments[joint] = increment;
+            SetPoint {
+                session,
+                session_start_ns,
+                sequence,
+                capture_time_ns: driver.now_ns(),
+                span_ns: frame_ns,
+                increments,
+            }
+        };
+        let steady = 0.5 * cell.config.joints[joint].max_velocity * frame_ns as f64 * 1e-9;
+        for _ in 0..30 {
+            sequence += 1;
+            driver.submit(set_point(&driver, sequence, steady));
+            driver.cycle().unwrap();
+            driver.cycle().unwrap();
+        }
+        let before = *driver.states();
+        assert_eq!(before.stream, StreamState::Fresh);
+        assert!(before.velocity[joint] > 0.0, "moving");
+        sequence += 1;
+        assert_eq!(
+            driver.submit(set_point(&driver, sequence, bad)),
+            Submitted::Refused,
+            "{bad}"
+        );
+        let refusal = driver.states().refusal;
+        let mut states = *driver.cycle().unwrap();
+        assert_eq!(states.stream, StreamState::Refused);
+        let refusal = states.refusal.or(refusal).expect("the refusal is reported");
+        assert_eq!((refusal.joint, refusal.sequence), (joint, sequence));
+        assert!(refusal.increment.to_bits() == bad.to_bits(), "{refusal:?}");
+        // Later set points of this session are ignored, even plausible ones.
+        sequence += 1;
+        assert_eq!(
+            driver.submit(set_point(&driver, sequence, steady)),
+            Submitted::Ignored
+        );
+        let a = cell.config.joints[joint].max_acceleration;
+        let mut previous = before;
+        let mut cycles = 0;
+        while states.velocity[joint] != 0.0 {
+            assert!(
+                states.velocity[joint].abs() <= previous.velocity[joint].abs() + 1e-12,
+                "slowing down"
+            );
+            assert!((states.velocity[joint] - previous.velocity[joint]).abs() <= a * dt + 1e-9);
+            assert!(states.goal[joint].is_finite());
+            previous = states;
+            states = *driver.cycle().unwrap();
+            cycles += 1;
+            assert!(cycles < 1_000, "never stopped");
+        }
+        let rest = states.commanded[joint];
+        let stop_distance =
+            before.velocity[joint].powi(2) / (2.0 * a) + 2.0 * before.velocity[joint] * dt;
+        assert!(
+            rest - before.commanded[joint] <= stop_distance + 1e-9,
+            "{bad}: stopped {} past the refusal, braking allows {stop_distance}",
+            rest - before.commanded[joint]
+        );
+        for _ in 0..10 {
+            assert_eq!(driver.cycle().unwrap().commanded[joint], rest, "held");
+        }
+        assert_eq!(driver.states().stream, StreamState::Refused);
+    }
+    // A new operator session resumes.
+    let session_start_ns = driver.now_ns();
+    let mut increments = [0.0; MAX_JOINTS];
+    increments[0] = 0.001;
+    let submitted = driver.submit(SetPoint {
+        session: 99,
+        session_start_ns,
+        sequence: 1,
+        capture_time_ns: driver.now_ns(),
+        span_ns: frame_ns,
+        increments,
+    });
+    assert_eq!(submitted, Submitted::Pending);
+    let states = *driver.cycle().unwrap();
+    assert_eq!(states.stream, StreamState::Fresh);
+    assert_eq!(states.refusal, None);
+}
+
+/// Bring-up as CiA 301/402 and real drives want it: TPDO1's COB-ID keeps the drive's bit 30
+/// (no RTR), every other PDO is disabled, 0x60C2 and 0x1006 carry the bus cycle, the
+/// profile's init SDOs are written and read back; an optional object the drive lacks
+/// (0x6066) is left out, a read-only object already holding the value (0x60C2:2) is
+/// accepted; a read-only object holding another value, and a drive whose identity (0x1018)
+/// is not the profile's, are refused with both values named, in one message without
+/// repetition.
+pub fn bring_up_configures_real_drives<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + Clone + 'static,
+) {
+    use vservo_config::drives::{DriveProfile, InitSdo};
+    use vservo_sim::amplifier::{PRODUCT_CODE, VENDOR_ID};
+    let mut config = config(config_name, window_ms);
+    let profile = DriveProfile {
+        vendor_id: Some(VENDOR_ID),
+        product_code: Some(PRODUCT_CODE),
+        init: vec![InitSdo {
+            index: 0x6085,
+            sub: 0,
+            bits: 32,
+            value: 2_500_000,
+            name: "quick stop deceleration".into(),
+        }],
+    };
+    config.profiles.insert("sim".into(), profile.clone());
+    for joint in &mut config.joints {
+        joint.profile_name = Some("sim".into());
+        joint.profile = profile.clone();
+    }
+    let absent = Address::new(0x6066, 0);
+    let (cell, bus) = spawn_cell(config.clone(), open.clone(), |i| Injection {
+        sdo_abort: (i == 1).then_some((absent, AbortCode::NO_OBJECT)),
+        read_only: (i == 2).then_some(Address::new(0x60c2, 2)),
+        ..Injection::default()
+    });
+    let master = Master::bring_up(config.clone(), bus, Box::new(cell.clock.clone()))
+        .expect("a drive without 0x6066 and one with a read-only 0x60C2:2 are brought up");
+    assert_eq!(master.mode(), MasterMode::Operational);
+    for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
+        let status = amp.status();
+        let node = u32::from(config.joints[joint].node_id);
+        assert_eq!(status.tpdo_cob, 0x4000_0180 + node, "bit 30 kept, valid");
+        assert!(
+            status.other_pdos_disabled,
+            "joint {joint}: PDO 2-4 disabled"
+        );
+        assert_eq!(status.cycle_period_us, config.cycle_us());
+        assert_eq!(u64::from(status.interpolation_ms), config.cycle_ms);
+        assert_eq!(status.quick_stop_deceleration, 2_500_000, "init SDO");
+    }
+    drop(master);
+    drop(cell);
+
+    // A read-only interpolation period of 10 ms on a bus of another cycle.
+    let mut other_cycle = config.clone();
+    other_cycle.cycle_ms = 7;
+    let (cell, bus) = spawn_cell(other_cycle.clone(), open.clone(), |i| Injection {
+        read_only: (i == 0).then_some(Address::new(0x60c2, 1)),
+        ..Injection::default()
+    });
+    let error = Master::bring_up(other_cycle, bus, Box::new(cell.clock.clone())).unwrap_err();
+    assert!(
+        matches!(
+            error,
+            BringUpError::ReadOnlyDiffers {
+                wanted: 7,
+                held: 10,
+                ..
+            }
+        ),
+        "{error}"
+    );
+    drop(cell);
+
+    // The wrong drive on a node id.
+    let mut wrong = config.clone();
+    wrong.profiles.get_mut("sim").unwrap().product_code = Some(0x1234);
+    wrong.joints[3].profile.product_code = Some(0x1234);
+    let (cell, bus) = spawn_cell(wrong.clone(), open, |_| Injection::default());
+    let error = Master::bring_up(wrong.clone(), bus, Box::new(cell.clock.clone())).unwrap_err();
+    let text = error.to_string();
+    assert!(
+        matches!(error, BringUpError::WrongIdentity { node, .. } if node == wrong.joints[3].node_id),
+        "{text}"
+    );
+    assert!(
+        text.contains(&format!("{PRODUCT_CODE:#010x}")) && text.contains("0x00001234"),
+        "both identities named: {text}"
+    );
+    assert!(
+        std::error::Error::source(&error).is_none(),
+        "the message is whole; a chain printer repeats nothing"
+    );
+    // An SDO error names the joint and the object once.
+    let sdo = BringUpError::Sdo {
+        joint: "a".into(),
+        node: 1,
+        error: SdoError::Timeout {
+            address: Address::new(0x6066, 0),
+        },
+    };
+    assert!(std::error::Error::source(&sdo).is_none());
+    assert_eq!(sdo.to_string().matches("0x6066").count(), 1, "{sdo}");
 }

@@ -46,6 +46,12 @@ impl Controller {
         match JointStreamState::from_code(self.joints.stream_state) {
             Some(JointStreamState::Waiting) => Some(SessionProblem::NotFollowed),
             Some(JointStreamState::Stopped) => Some(SessionProblem::StreamStopped),
+            Some(JointStreamState::Refused) => Some(SessionProblem::SetPointRefused {
+                sequence: self.joints.refused_sequence,
+                joint: self.joints.refused_joint + 1,
+                increment: self.joints.refused_increment,
+                limit: self.joints.refused_limit,
+            }),
             _ => None,
         }
     }

@@ -24,12 +24,22 @@ pub enum JointsProblem {
 
 /// The joint driver does not take this session's set points (checked a stale period after
 /// `start`): hold until the operator starts a new session.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Error)]
+#[derive(Clone, Copy, Debug, PartialEq, Error)]
 pub enum SessionProblem {
     #[error("the joint driver does not follow this session (restarted?): start again")]
     NotFollowed,
     #[error("the joint driver stopped the set-point stream: start again")]
     StreamStopped,
+    /// The joint driver refused an implausible set point (`joint` counts from 1).
+    #[error(
+        "the joint driver refused set point {sequence}: joint {joint} increment {increment:.4} above the {limit:.4} its velocity limit allows: start again"
+    )]
+    SetPointRefused {
+        sequence: u64,
+        joint: u32,
+        increment: f64,
+        limit: f64,
+    },
 }
 
 /// The newest frame's inputs do not let the law run.

@@ -256,6 +256,7 @@ impl Controller {
             count: dof as u32,
             session: self.session,
             session_start_ns: self.session_start_ns,
+            period_ns: (period * 1e9).round() as u64,
             increments,
         };
         let mut screw = [0.0; 6];

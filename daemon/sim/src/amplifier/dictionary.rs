@@ -26,17 +26,34 @@ pub struct Dictionary {
     pub velocity: i32,
     pub interpolation_value: u8,
     pub interpolation_exponent: i8,
+    /// 0x1006, the communication cycle period (µs).
+    pub cycle_period_us: u32,
     pub position_min: i32,
     pub position_max: i32,
     pub following_window: u32,
     pub following_timeout_ms: u16,
     pub quick_stop_option: i16,
     pub abort_connection_option: i16,
+    /// 0x6085, counts/s².
+    pub quick_stop_deceleration: u32,
+    /// 0x1401-0x1403 and 0x1801-0x1803 sub 1: the unused PDOs' COB-IDs (valid at power-on,
+    /// as the predefined connection set has them).
+    pub other_rpdo_cobs: [u32; 3],
+    pub other_tpdo_cobs: [u32; 3],
 }
+
+/// 0x1018: this simulated drive's identity. Not a CiA-assigned vendor id: "VSRV".
+pub const VENDOR_ID: u32 = 0x5653_5256;
+pub const PRODUCT_CODE: u32 = 0x0000_0402;
+const REVISION: u32 = 0x0001_0000;
+/// 0x6502: cyclic synchronous position (bit 7) only.
+const SUPPORTED_MODES: u32 = 1 << 7;
 
 /// CiA 402 device type: drive profile 402, servo.
 const DEVICE_TYPE: u32 = 0x0002_0192;
 const PDO_DISABLED: u32 = 0x8000_0000;
+/// COB-ID bit 30: no RTR allowed on this PDO.
+const PDO_NO_RTR: u32 = 0x4000_0000;
 
 impl Dictionary {
     /// The power-on values: PDOs at their default COB-IDs but disabled until configured.
@@ -50,7 +67,7 @@ impl Dictionary {
             rpdo_type: 0xff,
             rpdo_map: [0; 2],
             rpdo_count: 0,
-            tpdo_cob: PDO_DISABLED | (0x180 + u32::from(node)),
+            tpdo_cob: PDO_DISABLED | PDO_NO_RTR | (0x180 + u32::from(node)),
             tpdo_type: 0xff,
             tpdo_map: [0; 2],
             tpdo_count: 0,
@@ -62,12 +79,17 @@ impl Dictionary {
             velocity: 0,
             interpolation_value: 10,
             interpolation_exponent: -3,
+            cycle_period_us: 0,
             position_min: i32::MIN,
             position_max: i32::MAX,
             following_window,
             following_timeout_ms: 20,
             quick_stop_option: 2,
             abort_connection_option: 3,
+            quick_stop_deceleration: 1_000_000,
+            other_rpdo_cobs: [0x300, 0x400, 0x500].map(|base| base + u32::from(node)),
+            other_tpdo_cobs: [0x280, 0x380, 0x480]
+                .map(|base| PDO_NO_RTR | (base + u32::from(node))),
         }
     }
 
@@ -86,6 +108,21 @@ impl Dictionary {
             && self.tpdo_map == pdo::TPDO1_MAPPING
     }
 
+    fn other_pdo_cob(&self, index: u16) -> u32 {
+        match index {
+            0x1401..=0x1403 => self.other_rpdo_cobs[usize::from(index - 0x1401)],
+            _ => self.other_tpdo_cobs[usize::from(index - 0x1801)],
+        }
+    }
+
+    /// Whether every PDO besides RPDO1 and TPDO1 is invalid (bit 31 of its COB-ID).
+    pub fn other_pdos_disabled(&self) -> bool {
+        self.other_rpdo_cobs
+            .iter()
+            .chain(&self.other_tpdo_cobs)
+            .all(|cob| cob & PDO_DISABLED != 0)
+    }
+
     /// The interpolation period (s) of 0x60C2.
     pub fn cycle_s(&self) -> f64 {
         f64::from(self.interpolation_value) * 10f64.powi(i32::from(self.interpolation_exponent))
@@ -102,12 +139,32 @@ impl Dictionary {
         };
         match index {
             0x1000 => only_sub0(Value::u32(DEVICE_TYPE)),
+            0x1018 => match sub {
+                0 => Ok(Value::u8(4)),
+                1 => Ok(Value::u32(VENDOR_ID)),
+                2 => Ok(Value::u32(PRODUCT_CODE)),
+                3 => Ok(Value::u32(REVISION)),
+                4 => Ok(Value::u32(u32::from(self.node))),
+                _ => Err(AbortCode::NO_SUBINDEX),
+            },
+            0x1401..=0x1403 | 0x1801..=0x1803 => {
+                let cob = self.other_pdo_cob(index);
+                match sub {
+                    0 => Ok(Value::u8(2)),
+                    1 => Ok(Value::u32(cob)),
+                    2 => Ok(Value::u8(0xff)),
+                    _ => Err(AbortCode::NO_SUBINDEX),
+                }
+            }
+            0x6502 => only_sub0(Value::u32(SUPPORTED_MODES)),
+            0x6085 => only_sub0(Value::u32(self.quick_stop_deceleration)),
             0x1001 => only_sub0(Value::u8(self.error_register)),
             0x1016 => match sub {
                 0 => Ok(Value::u8(1)),
                 1 => Ok(Value::u32(self.consumer)),
                 _ => Err(AbortCode::NO_SUBINDEX),
             },
+            0x1006 => only_sub0(Value::u32(self.cycle_period_us)),
             0x1017 => only_sub0(Value::u16(self.producer_ms)),
             0x1400 | 0x1800 => {
                 let (cob, kind) = if index == 0x1400 {
@@ -170,6 +227,10 @@ impl Dictionary {
         }
         let (u, i) = (value.as_u32(), value.as_i32());
         match (index, sub) {
+            (0x1006, 0) => self.cycle_period_us = u,
+            (0x1401..=0x1403, 1) => self.other_rpdo_cobs[usize::from(index - 0x1401)] = u,
+            (0x1801..=0x1803, 1) => self.other_tpdo_cobs[usize::from(index - 0x1801)] = u,
+            (0x6085, 0) => self.quick_stop_deceleration = u,
             (0x1016, 1) => self.consumer = u,
             (0x1017, 0) => self.producer_ms = u as u16,
             (0x1400, 1) => self.rpdo_cob = pdo_cob(u, self.rpdo_cob)?,

@@ -20,7 +20,7 @@ use vservo_canopen::state::{Command, DriveState, status};
 use vservo_joints::clock::Clock;
 use vservo_math::robot::JointLag;
 
-pub use dictionary::Dictionary;
+pub use dictionary::{Dictionary, PRODUCT_CODE, VENDOR_ID};
 
 /// Frames one [`Amplifier::poll`] handles at most, so the time-driven duties still run under
 /// a flood.
@@ -57,8 +57,11 @@ pub struct Injection {
     pub tpdo_silent: bool,
     /// The drive refuses every transition into this state.
     pub refuse_state: Option<DriveState>,
-    /// Every SDO access to this object is aborted with this code.
+    /// Every SDO access to this object is aborted with this code (NO_OBJECT: a drive
+    /// without it).
     pub sdo_abort: Option<(Address, AbortCode)>,
+    /// Writes to this object are aborted as read-only; reads answer its value.
+    pub read_only: Option<Address>,
     /// The servo stops following (a jammed joint): a following error builds up.
     pub stalled: bool,
 }
@@ -78,6 +81,14 @@ pub struct AmplifierStatus {
     pub max_target_step: u32,
     pub min_target: i32,
     pub max_target: i32,
+    /// The bus configuration the master wrote: TPDO1's COB-ID (0x1800:1), whether every
+    /// other PDO is invalid, the communication cycle period (0x1006, µs) and the
+    /// interpolation period (0x60C2 value, ms).
+    pub tpdo_cob: u32,
+    pub other_pdos_disabled: bool,
+    pub cycle_period_us: u32,
+    pub interpolation_ms: u8,
+    pub quick_stop_deceleration: u32,
 }
 
 /// One simulated amplifier on a bus.
@@ -235,6 +246,9 @@ impl<T: CanTransport> Amplifier<T> {
             Ok(request) if injected.is_some_and(|(a, _)| a == request.address()) => {
                 let code = injected.map_or(AbortCode::GENERAL, |(_, code)| code);
                 Response::Aborted(request.address(), code)
+            }
+            Ok(Request::Write(address, _)) if lock(&self.injection).read_only == Some(address) => {
+                Response::Aborted(address, AbortCode::READ_ONLY)
             }
             Ok(Request::Read(address)) => match self.od.read(address) {
                 Ok(value) => Response::Read(address, value),
@@ -487,6 +501,11 @@ impl<T: CanTransport> Amplifier<T> {
         status.statusword = self.od.statusword;
         status.target = self.od.target;
         status.actual = self.od.actual;
+        status.tpdo_cob = self.od.tpdo_cob;
+        status.other_pdos_disabled = self.od.other_pdos_disabled();
+        status.cycle_period_us = self.od.cycle_period_us;
+        status.interpolation_ms = self.od.interpolation_value;
+        status.quick_stop_deceleration = self.od.quick_stop_deceleration;
         if status.syncs == 0 {
             status.min_target = self.od.target;
             status.max_target = self.od.target;
