@@ -26,7 +26,7 @@ hil_log() { echo "hil: $*" >&2; }
 # Installs the Debian packages the bench needs, only those missing (apt-get update first).
 hil_ensure_packages() {
     local wanted=(qemu-system-x86 busybox-static cpio kmod can-utils v4l-utils iproute2
-        util-linux libclang-dev clang linux-libc-dev python3
+        util-linux libclang-dev clang linux-libc-dev python3 python3-venv
         binutils # objcopy and strip: systemd/build-deb strips the packaged binaries
         libopencv-dev) # libopencv-dev: only the tracker benchmark (vservo-tracker-bench) links it
     local missing=()
@@ -200,6 +200,20 @@ hil_install_traps() {
     trap 'hil_cleanup; trap - HUP; kill -HUP $$' HUP
 }
 
+# python-canopen (PyPI) for the independent CiA 402 peers of the joint master (tests/hil/peers),
+# in a venv of the checkout's target directory, which the guest sees at the same path. Made
+# once; remade when the pinned requirements change.
+hil_ensure_python_peers() {
+    local peers="$HIL_DIR/peers" venv="$REPO_ROOT/target/hil-peers"
+    cmp -s "$peers/requirements.txt" "$venv/requirements.txt" 2>/dev/null && return 0
+    hil_log "installing python-canopen for the CiA 402 peers into $venv"
+    rm -rf "$venv"
+    /usr/bin/python3 -m venv "$venv" >&2 &&
+        "$venv/bin/pip" install --quiet --disable-pip-version-check \
+            -r "$peers/requirements.txt" >&2 &&
+        cp "$peers/requirements.txt" "$venv/requirements.txt"
+}
+
 # Prepares everything a boot needs (packages, kernel, initramfs), under a lock so that
 # concurrent invocations do not fetch or build over each other.
 hil_prepare() {
@@ -207,7 +221,8 @@ hil_prepare() {
     local lock rc=0
     exec {lock}>"$HIL_CACHE/.lock"
     flock "$lock"
-    hil_ensure_packages && hil_fetch_kernel && hil_build_initramfs && hil_purge_stale_runs || rc=1
+    hil_ensure_packages && hil_ensure_python_peers && hil_fetch_kernel && hil_build_initramfs &&
+        hil_purge_stale_runs || rc=1
     flock -u "$lock"
     exec {lock}>&-
     return $rc

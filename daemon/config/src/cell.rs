@@ -338,6 +338,14 @@ impl Cell {
             DrivesError::Cell { key, problem } => {
                 invalid(&format!("drives.{key}"), problem.to_string())
             }
+            DrivesError::ProfileInit {
+                profile,
+                entry,
+                problem,
+            } => invalid(
+                &format!("drives.profiles.{profile}.init[{entry}]"),
+                problem.to_string(),
+            ),
             DrivesError::Joint {
                 joint,
                 key,

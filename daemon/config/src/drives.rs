@@ -24,6 +24,12 @@ pub enum ConfigError {
         key: &'static str,
         problem: Problem,
     },
+    #[error("profiles.{profile}.init[{entry}]: {problem}")]
+    ProfileInit {
+        profile: String,
+        entry: usize,
+        problem: Problem,
+    },
 }
 
 /// What is wrong with a value.
@@ -276,10 +282,7 @@ impl JointConfig {
         if self.lower >= self.upper {
             return Err(self.problem("lower", Problem::LowerNotBelowUpper));
         }
-        for sdo in &self.profile.init {
-            sdo.validate()
-                .map_err(|problem| self.problem("profile init", problem))?;
-        }
+
         for (key, value) in [("lower", self.lower), ("upper", self.upper)] {
             let counts = value * self.counts_per_rad + f64::from(self.offset_counts);
             if counts.abs() >= f64::from(i32::MAX) {
@@ -405,6 +408,15 @@ impl JointsConfig {
                 key: "heartbeat.master_consumer_ms",
                 problem: Problem::ConsumerNotAboveProducer,
             });
+        }
+        for (profile, drive) in &self.profiles {
+            for (entry, sdo) in drive.init.iter().enumerate() {
+                sdo.validate().map_err(|problem| ConfigError::ProfileInit {
+                    profile: profile.clone(),
+                    entry,
+                    problem,
+                })?;
+            }
         }
         if self.joints.is_empty() || self.joints.len() > MAX_JOINTS {
             return Err(ConfigError::Cell {

@@ -137,3 +137,47 @@ fn a_set_point_spans_whole_bus_cycles() {
         "faster than the bus"
     );
 }
+
+#[test]
+fn drive_profiles_are_read_and_checked() {
+    let profile = [
+        "drives.profiles.amp.vendor_id=0x9a",
+        "drives.profiles.amp.init=[{ index = 0x6085, bits = 32, value = 2500000, name = \"quick stop deceleration\" }]",
+        "drives.joints[1].profile=\"amp\"",
+    ];
+    let config = joints("crs-a255.toml", &profile).unwrap();
+    let joint = &config.joints[1];
+    assert_eq!(joint.profile_name.as_deref(), Some("amp"));
+    assert_eq!(joint.profile.vendor_id, Some(0x9a));
+    assert_eq!(joint.profile.product_code, None);
+    assert_eq!(joint.profile.init[0].index, 0x6085);
+    assert_eq!(joint.profile.init[0].bytes(), 2_500_000u32.to_le_bytes());
+    assert_eq!(config.joints[0].profile_name, None, "generic");
+
+    let error = joints("crs-a255.toml", &["drives.joints[0].profile=\"nope\""]).unwrap_err();
+    assert!(
+        error.contains("drives.joints[0].profile") && error.contains("no drive profile \"nope\""),
+        "{error}"
+    );
+    for (entry, expected) in [
+        ("{ index = 0x6085, bits = 12, value = 1 }", "8, 16 or 32"),
+        (
+            "{ index = 0x6085, bits = 8, value = 300 }",
+            "does not fit 8 bits",
+        ),
+        (
+            "{ index = 0x6085, bits = 8, value = 1, speed = 2 }",
+            "speed",
+        ),
+    ] {
+        let set = format!("drives.profiles.unused.init=[{entry}]");
+        let error = joints("crs-a255.toml", &[set.as_str()]).unwrap_err();
+        assert!(error.contains(expected), "{entry}: {error}");
+    }
+    let error = joints(
+        "crs-a255.toml",
+        &["drives.profiles.unused.init=[{ index = 0x6085, bits = 12, value = 1 }]"],
+    )
+    .unwrap_err();
+    assert!(error.contains("drives.profiles.unused.init[0]"), "{error}");
+}
