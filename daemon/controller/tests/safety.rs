@@ -20,7 +20,8 @@ use vservo_math::robot::{
 };
 use vservo_math::servo::{Estimate, Goal, LawKind, ServoTask};
 use vservo_messages::{
-    ControllerState, GoalKind, JointStreamState, OperatorCommand, OperatorRequest, TrackingState,
+    ControllerState, DrivesMode, GoalKind, JointState, JointStreamState, OperatorCommand,
+    OperatorRequest, TrackingState,
 };
 
 fn started(config: &ControllerConfig, cell: &mut Cell) -> Controller {
@@ -668,4 +669,61 @@ fn a_driver_that_no_longer_follows_the_session_makes_the_controller_hold_until_s
         cell.cycle(&mut controller);
         assert_eq!(controller.state(), ControllerState::Servoing);
     }
+}
+
+#[test]
+fn start_needs_enabled_drives_and_a_drive_fault_makes_the_controller_hold() {
+    let config = shipped_config();
+    let mut cell = Cell::at_start(&config);
+    let mut controller = Controller::new(config.clone());
+    controller.start();
+    let with_drives = |cell: &Cell, mode: DrivesMode| JointState {
+        drives_mode: mode as u32,
+        ..cell.joint_state()
+    };
+    for _ in 0..3 {
+        controller.observe_joints(&with_drives(&cell, DrivesMode::Standby));
+        let (f, p) = cell.frame();
+        controller.step(&f, &p, cell.now_ns);
+        cell.advance();
+    }
+    // Standing by (brought up, not enabled): the operator enables first, never the controller.
+    let response = controller.handle_request(&request(OperatorCommand::Start), cell.now_ns);
+    assert_eq!(response.accepted, 0);
+    assert_eq!(
+        response.reason.as_str(),
+        "drives switched on, not enabled: vservoctl enable first"
+    );
+    assert_eq!(controller.state(), ControllerState::Idle);
+
+    // Enabled: start, and servoing moves the arm.
+    controller.observe_joints(&with_drives(&cell, DrivesMode::Operational));
+    let response = controller.handle_request(&request(OperatorCommand::Start), cell.now_ns);
+    assert_eq!(response.accepted, 1, "{}", response.reason.as_str());
+    let mut previous = moving(&mut controller, &mut cell, 10);
+
+    // A drive fault latches in the joint driver: the controller holds at once, the reason
+    // names what the operator must do.
+    controller.observe_joints(&with_drives(&cell, DrivesMode::Fault));
+    let (f, p) = cell.frame();
+    let s = controller.step(&f, &p, cell.now_ns).setpoint;
+    assert_within_limits(&config, &previous, &s.increments);
+    previous = s.increments;
+    cell.apply(&s);
+    assert_eq!(
+        controller.last_reason(),
+        Reason::Session(SessionProblem::DrivesNotOperational {
+            mode: "fault latched"
+        })
+    );
+    assert!(matches!(
+        controller.state(),
+        ControllerState::Holding | ControllerState::Stopping
+    ));
+    run_until_rest(
+        &mut controller,
+        &mut cell,
+        &mut previous,
+        ControllerState::Holding,
+    );
 }

@@ -1,6 +1,8 @@
 //! `vservoctl`, the operator's command line: start, stop, retarget and inspect a running
-//! vservo over its operator request-response service (the controller answers). All input is
-//! checked before anything is sent, so bad input changes nothing. The binary is a thin
+//! vservo over its operator request-response service (the controller answers), and enable,
+//! disable and fault-reset the drives over the joint driver's (the joint driver answers:
+//! nothing else ever enables them). All input is checked before anything is sent, so bad
+//! input changes nothing. The binary is a thin
 //! wrapper around [`run`]; see docs/running.md ("vservoctl").
 
 pub mod input;
@@ -12,8 +14,9 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use vservo_messages::{
-    DEFAULT_NAMESPACE, GoalKind, LawCode, MessageError, OperatorCommand, OperatorRequest,
-    OperatorResponse, Services, open_node,
+    DEFAULT_NAMESPACE, GoalKind, JointsCommand, JointsRequest, JointsResponse, LawCode,
+    MessageError, OperatorCommand, OperatorRequest, OperatorResponse, Services, drives_mode_name,
+    open_node,
 };
 
 pub use input::{FeatureGoal, FeaturesError, PoseError, parse_pose, read_features};
@@ -38,7 +41,7 @@ pub mod exit {
 #[command(
     name = "vservoctl",
     version,
-    about = "Operate a running vservo: start, stop, retarget, status, fault-reset",
+    about = "Operate a running vservo: enable, start, stop, retarget, status, disable, fault-reset",
     after_help = "Exit codes: 0 done, 1 no answer / message error, 2 bad input (nothing sent), \
                   3 vservo not running, 4 refused by the controller, 5 not permitted (group vservo)."
 )]
@@ -86,8 +89,13 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Reset drive and controller faults.
+    /// Reset drive and controller faults. The drives return to Switched On: `enable` again.
     FaultReset,
+    /// Power the drives: every drive from Switched On to Operation Enabled, holding where
+    /// it is. Needed after start-up, a fault reset or a disable; `start` is refused until then.
+    Enable,
+    /// Controlled stop of the joints, then every drive back to Switched On.
+    Disable,
 }
 
 #[derive(Debug, Args)]
@@ -115,15 +123,19 @@ pub enum CtlError {
     Pose(PoseError),
     #[error(transparent)]
     Features(#[from] FeaturesError),
-    #[error("vservo is not running (no controller answers on {service})")]
-    NotRunning { service: String },
+    #[error("vservo is not running (no {who} answers on {service})")]
+    NotRunning { who: &'static str, service: String },
     #[error("{command} refused: {reason}")]
     Refused {
         command: &'static str,
         reason: String,
     },
-    #[error("no answer from the controller on {service} within {timeout_ms} ms")]
-    NoAnswer { service: String, timeout_ms: u64 },
+    #[error("no answer from the {who} on {service} within {timeout_ms} ms")]
+    NoAnswer {
+        who: &'static str,
+        service: String,
+        timeout_ms: u64,
+    },
     #[error("message layer")]
     Messages(#[source] MessageError),
     #[error(
@@ -147,7 +159,10 @@ impl CtlError {
 impl From<MessageError> for CtlError {
     fn from(error: MessageError) -> Self {
         match error {
-            MessageError::NoServer { service } => Self::NotRunning { service },
+            MessageError::NoServer { service } => Self::NotRunning {
+                who: CONTROLLER,
+                service,
+            },
             other => Self::Messages(other),
         }
     }
@@ -159,16 +174,23 @@ pub struct Output {
     pub text: String,
 }
 
+const CONTROLLER: &str = "controller";
+const JOINT_DRIVER: &str = "joint driver";
+
 /// A checked command, ready to send.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Prepared {
     name: &'static str,
     request: OperatorRequest,
     json: bool,
+    /// The drives' command, to the joint driver, and whether the controller gets
+    /// `request` as well (fault-reset: both).
+    drives: Option<(JointsCommand, bool)>,
 }
 
 fn prepare(command: &Command) -> Result<Prepared, CtlError> {
     let mut request = OperatorRequest::default();
+    let mut drives = None;
     let mut json = false;
     let name = match command {
         Command::Start { law } => {
@@ -206,13 +228,57 @@ fn prepare(command: &Command) -> Result<Prepared, CtlError> {
         }
         Command::FaultReset => {
             request.command = OperatorCommand::FaultReset as u32;
+            drives = Some((JointsCommand::FaultReset, true));
             "fault-reset"
+        }
+        Command::Enable => {
+            drives = Some((JointsCommand::Enable, false));
+            "enable"
+        }
+        Command::Disable => {
+            drives = Some((JointsCommand::Disable, false));
+            "disable"
         }
     };
     Ok(Prepared {
         name,
         request,
         json,
+        drives,
+    })
+}
+
+/// Sends `command` to the joint driver of `namespace` and waits for its answer.
+fn call_joints(
+    namespace: &str,
+    command: JointsCommand,
+    timeout: Duration,
+) -> Result<JointsResponse, CtlError> {
+    let (node, _) = open_node("vservoctl")?;
+    let services = Services::new(&node, namespace);
+    let service = services.joints_commands()?;
+    if !service.has_server() {
+        return Err(CtlError::NotRunning {
+            who: JOINT_DRIVER,
+            service: service.name().to_owned(),
+        });
+    }
+    let request = JointsRequest {
+        command: command as u32,
+        ..JointsRequest::default()
+    };
+    let client = service.client()?;
+    client.call(request, timeout).map_err(|error| match error {
+        MessageError::NoAnswer { service, .. } => CtlError::NoAnswer {
+            who: JOINT_DRIVER,
+            service,
+            timeout_ms: timeout.as_millis() as u64,
+        },
+        MessageError::NoServer { service } => CtlError::NotRunning {
+            who: JOINT_DRIVER,
+            service,
+        },
+        other => other.into(),
     })
 }
 
@@ -227,12 +293,14 @@ fn call(
     let service = services.operator()?;
     if !service.has_server() {
         return Err(CtlError::NotRunning {
+            who: CONTROLLER,
             service: service.name().to_owned(),
         });
     }
     let client = service.client()?;
     client.call(request, timeout).map_err(|error| match error {
         MessageError::NoAnswer { service, .. } => CtlError::NoAnswer {
+            who: CONTROLLER,
             service,
             timeout_ms: timeout.as_millis() as u64,
         },
@@ -275,7 +343,7 @@ where
                 }),
                 ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
                 | ErrorKind::MissingSubcommand => Err(CtlError::Usage(
-                    "a command is required: start, stop, retarget, status or fault-reset".into(),
+                    "a command is required: enable, start, stop, retarget, status, disable or fault-reset".into(),
                 )),
                 _ => Err(CtlError::Usage(one_line(&error.to_string()))),
             };
@@ -285,11 +353,46 @@ where
     vservo_messages::paths::check_caller_access().map_err(|root| CtlError::NotPermitted {
         root: root.to_owned(),
     })?;
-    let response = call(
-        &cli.namespace,
-        prepared.request,
-        Duration::from_millis(cli.timeout_ms),
-    )?;
+    let timeout = Duration::from_millis(cli.timeout_ms);
+    let mut drives_line = None;
+    if let Some((command, to_controller_too)) = prepared.drives {
+        let refused = |reason: &str| CtlError::Refused {
+            command: prepared.name,
+            reason: if reason.is_empty() {
+                "no reason given".to_owned()
+            } else {
+                reason.to_owned()
+            },
+        };
+        match call_joints(&cli.namespace, command, timeout) {
+            Ok(answer) if answer.accepted == 0 && !to_controller_too => {
+                return Err(refused(answer.reason.as_str()));
+            }
+            Ok(answer) => {
+                let mode = drives_mode_name(answer.drives_mode);
+                drives_line = Some(if answer.accepted == 1 {
+                    format!("drives: {mode}")
+                } else {
+                    format!("drives: {} ({mode})", answer.reason.as_str())
+                });
+            }
+            // A fault reset still reaches the controller without a joint driver.
+            Err(CtlError::NotRunning { .. }) if to_controller_too => {
+                drives_line = Some("drives: no joint driver running".to_owned());
+            }
+            Err(error) => return Err(error),
+        }
+        if !to_controller_too {
+            return Ok(Output {
+                text: format!(
+                    "{}: accepted; {}\n",
+                    prepared.name,
+                    drives_line.unwrap_or_default()
+                ),
+            });
+        }
+    }
+    let response = call(&cli.namespace, prepared.request, timeout)?;
     if response.accepted == 0 {
         let reason = response.reason.as_str();
         return Err(CtlError::Refused {
@@ -306,10 +409,11 @@ where
         (command, true) if command == OperatorCommand::Status as u32 => report.to_json(),
         (command, false) if command == OperatorCommand::Status as u32 => report.to_table(),
         _ => format!(
-            "{}: accepted; state {}, law {}\n",
+            "{}: accepted; state {}, law {}{}\n",
             prepared.name,
             report.state,
-            report.law.as_deref().unwrap_or("-")
+            report.law.as_deref().unwrap_or("-"),
+            drives_line.map_or_else(String::new, |line| format!("; {line}"))
         ),
     };
     Ok(Output { text })

@@ -84,6 +84,9 @@ pub struct BusReport {
 /// The joint driver as the controller last saw it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DrivesReport {
+    /// What the joint driver does with the drives (`switched on, not enabled`,
+    /// `operational`, `fault latched`, ...).
+    pub mode: String,
     /// How the joint driver treats the set-point stream (`waiting`, `fresh`, ...).
     pub stream: String,
     /// Frame sequence of the last set point written to the bus.
@@ -195,6 +198,7 @@ impl StatusReport {
         let joints = &status.joints;
         let count = (joints.count as usize).min(MAX_JOINTS);
         let drives = DrivesReport {
+            mode: vservo_messages::drives_mode_name(joints.drives_mode).to_owned(),
             stream: stream_name(joints),
             applied_sequence: joints.applied.sequence,
             end_to_end_us: StageLatency::from(&joints.end_to_end),
@@ -320,8 +324,8 @@ impl StatusReport {
         let drives = &self.drives;
         let _ = writeln!(
             out,
-            "\ndrives: stream {}, last applied frame {}",
-            drives.stream, drives.applied_sequence
+            "\ndrives: {}; stream {}, last applied frame {}",
+            drives.mode, drives.stream, drives.applied_sequence
         );
         let _ = writeln!(
             out,

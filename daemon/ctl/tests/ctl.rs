@@ -8,8 +8,9 @@ use std::time::{Duration, Instant};
 
 use vservo_ctl::{CtlError, exit, run};
 use vservo_messages::{
-    ControllerState, ControllerStatus, GoalKind, JointState, JointStreamState, LatencyStatistics,
-    LawCode, OperatorCommand, OperatorRequest, OperatorResponse, Services, Text, open_node,
+    ControllerState, ControllerStatus, DrivesMode, GoalKind, JointState, JointStreamState,
+    JointsCommand, JointsRequest, JointsResponse, LatencyStatistics, LawCode, OperatorCommand,
+    OperatorRequest, OperatorResponse, Services, Text, open_node,
 };
 use vservo_test_support::{ScratchDir, unique_name};
 
@@ -92,6 +93,7 @@ fn servoing_status() -> ControllerStatus {
     let mut joints = JointState {
         count: 6,
         stream_state: JointStreamState::Fresh as u32,
+        drives_mode: DrivesMode::Operational as u32,
         end_to_end: latency(450, 800, 950),
         ..JointState::default()
     };
@@ -214,7 +216,7 @@ fn status_renders_as_a_table_and_as_json() {
         "last reason    start command",
         "tracker              600      300.0      420.0      600.0",
         "can-write            600      450.0      800.0      950.0",
-        "drives: stream fresh, last applied frame 1234",
+        "drives: operational; stream fresh, last applied frame 1234",
         "operation enabled",
         "fault                    0x0218      generic, latched by the joint driver",
         "bus: 7000 sent, 8000 received, 0 errors, 0 missed cycles",
@@ -241,6 +243,7 @@ fn status_renders_as_a_table_and_as_json() {
     assert_eq!(value["latency_us"]["camera"]["p50"], 120.0);
     assert_eq!(value["latency_us"]["camera"]["max"], 310.0);
     let drives = &value["drives"];
+    assert_eq!(drives["mode"], "operational");
     assert_eq!(drives["stream"], "fresh");
     assert_eq!(drives["end_to_end_us"]["max"], 950.0);
     assert_eq!(drives["joints"].as_array().unwrap().len(), 6);
@@ -403,4 +406,130 @@ fn the_binary_prints_one_line_and_exits_with_the_code() {
         "{stderr}"
     );
     assert!(output.stdout.is_empty());
+}
+
+/// A fake joint driver: a thread serving the drives' command service, in standby until an
+/// enable, refusing a fault reset without a fault.
+struct FakeJointDriver {
+    commands: Arc<Mutex<Vec<JointsCommand>>>,
+    done: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl FakeJointDriver {
+    fn start(namespace: &str) -> Self {
+        let commands = Arc::new(Mutex::new(Vec::new()));
+        let done = Arc::new(AtomicBool::new(false));
+        let ready = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (namespace, commands, done, ready) = (
+                namespace.to_owned(),
+                commands.clone(),
+                done.clone(),
+                ready.clone(),
+            );
+            std::thread::spawn(move || {
+                let (node, _) = open_node("ctl-test-joints").unwrap();
+                let services = Services::new(&node, &namespace);
+                let server = services.joints_commands().unwrap().server().unwrap();
+                ready.store(true, Ordering::SeqCst);
+                let mut mode = DrivesMode::Standby;
+                while !done.load(Ordering::SeqCst) {
+                    server
+                        .answer_pending(|request: &JointsRequest| {
+                            let command = JointsCommand::from_code(request.command).unwrap();
+                            commands.lock().unwrap().push(command);
+                            let (accepted, reason) = match command {
+                                JointsCommand::Enable => {
+                                    mode = DrivesMode::Operational;
+                                    (1, "")
+                                }
+                                JointsCommand::Disable => {
+                                    mode = DrivesMode::Standby;
+                                    (1, "")
+                                }
+                                JointsCommand::FaultReset => (0, "no fault latched"),
+                            };
+                            JointsResponse {
+                                accepted,
+                                drives_mode: mode as u32,
+                                reason: Text::new(reason),
+                            }
+                        })
+                        .unwrap();
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            })
+        };
+        while !ready.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        Self {
+            commands,
+            done,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for FakeJointDriver {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::SeqCst);
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+#[test]
+fn enable_and_disable_go_to_the_joint_driver_and_fault_reset_to_both() {
+    let namespace = unique_name("ctl", "drives");
+    let error = ctl(&namespace, &["enable"]).unwrap_err();
+    assert_eq!(error.exit_code(), exit::NOT_RUNNING);
+    assert_eq!(
+        error.to_string(),
+        format!("vservo is not running (no joint driver answers on {namespace}/joints/commands)")
+    );
+    let controller = FakeController::start(&namespace, false, Box::new(accept));
+    // A fault reset reaches the controller even without a joint driver.
+    let out = ctl(&namespace, &["fault-reset"]).unwrap();
+    assert_eq!(
+        out.text,
+        "fault-reset: accepted; state servoing, law hvs; drives: no joint driver running\n"
+    );
+
+    let drives = FakeJointDriver::start(&namespace);
+    let out = ctl(&namespace, &["enable"]).unwrap();
+    assert_eq!(out.text, "enable: accepted; drives: operational\n");
+    let out = ctl(&namespace, &["disable"]).unwrap();
+    assert_eq!(
+        out.text,
+        "disable: accepted; drives: switched on, not enabled\n"
+    );
+    let out = ctl(&namespace, &["fault-reset"]).unwrap();
+    assert_eq!(
+        out.text,
+        "fault-reset: accepted; state servoing, law hvs; drives: no fault latched (switched on, not enabled)\n"
+    );
+    assert_eq!(
+        *drives.commands.lock().unwrap(),
+        [
+            JointsCommand::Enable,
+            JointsCommand::Disable,
+            JointsCommand::FaultReset
+        ]
+    );
+    // Enable and disable never reach the controller; each fault reset does.
+    let to_controller: Vec<_> = controller
+        .requests()
+        .iter()
+        .map(|r| OperatorCommand::from_code(r.command))
+        .collect();
+    assert_eq!(
+        to_controller,
+        [
+            Some(OperatorCommand::FaultReset),
+            Some(OperatorCommand::FaultReset)
+        ]
+    );
 }

@@ -366,8 +366,10 @@ impl Demo {
         };
         let mut session = Session::open(stack.namespace())?;
         session.wait_until_tracking(TRACKING_TIMEOUT, &self.stop)?;
+        // The drives wait in Switched On: enabled as an operator does, `vservoctl enable`.
+        session.enable_drives()?;
         self.progress.say(&format!(
-            "stack up and tracking after {:.1} s",
+            "stack up, tracking, drives enabled after {:.1} s",
             began.elapsed().as_secs_f64()
         ));
         Ok(Running {

@@ -1,5 +1,6 @@
-//! The demo's side of a running stack: the operator client (as `vservoctl` talks to the
-//! controller), the cell's ground truth and the tracker's features.
+//! The demo's side of a running stack: the operator clients (as `vservoctl` talks to the
+//! controller and, to enable the drives, to the joint driver), the cell's ground truth and
+//! the tracker's features.
 
 use std::time::{Duration, Instant};
 
@@ -7,9 +8,9 @@ use vservo_launcher::StopFlag;
 use vservo_messages::iceoryx2::node::Node;
 use vservo_messages::iceoryx2::prelude::ipc;
 use vservo_messages::{
-    CommandClient, ControllerState, ControllerStatus, GoalKind, Inlet, LawCode, MessageError,
-    OperatorCommand, OperatorRequest, OperatorResponse, Services, SimTruth, TrackedFeatures,
-    TrackingState, open_node,
+    CommandClient, ControllerState, ControllerStatus, DrivesMode, GoalKind, Inlet, JointsCommand,
+    JointsRequest, JointsResponse, LawCode, MessageError, OperatorCommand, OperatorRequest,
+    OperatorResponse, Services, SimTruth, TrackedFeatures, TrackingState, open_node,
 };
 
 use super::DemoError;
@@ -20,6 +21,8 @@ const CALL_TIMEOUT: Duration = Duration::from_secs(2);
 const SERVER_WAIT: Duration = Duration::from_secs(5);
 /// How long a refused `start` is retried.
 const START_RETRY: Duration = Duration::from_secs(3);
+/// How long the drives may take from the enable to operational (a few bus cycles).
+const ENABLE_WAIT: Duration = Duration::from_secs(5);
 /// Poll period for truth and features (the cell publishes at 100 Hz).
 pub const POLL: Duration = Duration::from_millis(5);
 
@@ -27,6 +30,7 @@ pub struct Session {
     truth_service: String,
     features_service: String,
     operator: CommandClient<OperatorRequest, OperatorResponse>,
+    drives: CommandClient<JointsRequest, JointsResponse>,
     truth: Inlet<SimTruth, ()>,
     features: Inlet<TrackedFeatures, ()>,
     /// Last: the ports above are dropped before their node.
@@ -38,6 +42,7 @@ impl Session {
         let (node, _) = open_node("vservo-demo")?;
         let services = Services::new(&node, namespace);
         let operator = services.operator()?.client()?;
+        let drives = services.joints_commands()?.client()?;
         let truth_stream = services.sim_truth()?;
         let features_stream = services.features()?;
         let truth = truth_stream.inlet()?;
@@ -46,6 +51,7 @@ impl Session {
             truth_service: truth_stream.name().to_owned(),
             features_service: features_stream.name().to_owned(),
             operator,
+            drives,
             truth,
             features,
             _node: node,
@@ -74,6 +80,48 @@ impl Session {
             });
         }
         Ok(response.status)
+    }
+
+    /// The operator's `vservoctl enable`: the joint driver brought the drives up to
+    /// Switched On and waits for it. Returns once the controller sees them operational.
+    pub fn enable_drives(&self) -> Result<(), DemoError> {
+        let request = JointsRequest {
+            command: JointsCommand::Enable as u32,
+            ..JointsRequest::default()
+        };
+        let began = Instant::now();
+        let response = loop {
+            match self.drives.call(request, CALL_TIMEOUT) {
+                Err(MessageError::NoServer { .. }) if began.elapsed() < SERVER_WAIT => {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                other => break other?,
+            }
+        };
+        if response.accepted == 0 {
+            return Err(DemoError::Refused {
+                command: "enable",
+                reason: response.reason.as_str().to_owned(),
+            });
+        }
+        let began = Instant::now();
+        loop {
+            let drives = self.status()?.joints.drives_mode;
+            if drives == DrivesMode::Operational as u32 {
+                return Ok(());
+            }
+            if began.elapsed() > ENABLE_WAIT {
+                return Err(DemoError::Refused {
+                    command: "enable",
+                    reason: format!(
+                        "drives still {} after {} s",
+                        vservo_messages::drives_mode_name(drives),
+                        ENABLE_WAIT.as_secs()
+                    ),
+                });
+            }
+            std::thread::sleep(POLL);
+        }
     }
 
     pub fn status(&self) -> Result<ControllerStatus, DemoError> {

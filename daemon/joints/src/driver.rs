@@ -7,7 +7,7 @@
 use vservo_can::{CanError, CanTransport};
 
 use crate::MAX_JOINTS;
-use crate::master::{BusStats, CycleReport, Fault, Master, MasterMode, MotionRequest};
+use crate::master::{BusStats, CycleReport, EnableError, Fault, Master, MasterMode, MotionRequest};
 use vservo_canopen::state::DriveState;
 
 /// One set point from the visual loop.
@@ -158,6 +158,8 @@ pub struct JointDriver<T: CanTransport> {
     refusal: Option<Refusal>,
     cycles_since_set_point: u64,
     applied_cycle: Option<u64>,
+    /// The operator's disable: the joints come to rest, then the drives go to standby.
+    disable_requested: bool,
     latency: LatencyStats,
     states: JointStates,
 }
@@ -199,6 +201,7 @@ impl<T: CanTransport> JointDriver<T> {
             refusal: None,
             cycles_since_set_point: 0,
             applied_cycle: None,
+            disable_requested: false,
             latency: LatencyStats::default(),
             states,
         };
@@ -346,11 +349,42 @@ impl<T: CanTransport> JointDriver<T> {
         self.pending = None;
     }
 
-    /// Fault reset and re-enable of every drive (the stream waits for a new set point).
-    pub fn reset_faults(&mut self) {
-        self.master.reset_and_enable();
+    /// The operator's enable ([`Master::enable`]). The joints then hold until set points of
+    /// a session started after this call: a session that ran before the drives were
+    /// disabled or faulted never moves them again.
+    pub fn enable(&mut self) -> Result<(), EnableError> {
+        let already = self.master.mode() == MasterMode::Operational;
+        self.master.enable()?;
+        if !already {
+            self.disable_requested = false;
+            self.require_new_session();
+        }
+        Ok(())
+    }
+
+    /// The operator's fault reset ([`Master::fault_reset`]): the drives return to standby,
+    /// and an [`enable`](Self::enable) is still needed. Returns whether a fault was latched.
+    pub fn fault_reset(&mut self) -> bool {
+        let reset = self.master.fault_reset();
+        if reset {
+            self.require_new_session();
+        }
+        reset
+    }
+
+    /// The operator's disable: a controlled stop (as after a stale stream), then every
+    /// drive back to Switched On once the joints are at rest (see [`Master::standby`]).
+    pub fn disable(&mut self) {
+        self.stop();
+        self.disable_requested = true;
+    }
+
+    fn require_new_session(&mut self) {
+        self.refuse_sessions_started_before(self.master.now_ns());
         self.stream = StreamState::Waiting;
+        self.refusal = None;
         self.pending = None;
+        self.goal_to_command();
     }
 
     /// After the controlled stop at shutdown: every drive to Ready to Switch On (see
@@ -437,6 +471,14 @@ impl<T: CanTransport> JointDriver<T> {
         let report = self.master.run_cycle(deadline_ns, request)?;
         if self.stream != StreamState::Fresh || self.master.mode() != MasterMode::Operational {
             self.goal_to_command();
+        }
+        if self.disable_requested {
+            let joints = self.master.joints();
+            let at_rest = (0..joints).all(|joint| self.master.commanded(joint).velocity == 0.0);
+            if at_rest || self.master.mode() != MasterMode::Operational {
+                self.master.standby();
+                self.disable_requested = false;
+            }
         }
         if let Some(capture_ns) = applied {
             self.latency

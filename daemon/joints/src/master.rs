@@ -16,11 +16,20 @@ use vservo_canopen::pdo::{self, Emergency, Rpdo1, Tpdo1};
 use vservo_canopen::sdo::{self, AbortCode, Address, Request, Response, SdoError, Value};
 use vservo_canopen::state::{self, Command, DriveState, status};
 
-/// What the master does with the drives.
+/// What the master does with the drives. Only the operator's [`Master::enable`] leads to
+/// `Operational`: bring-up, a fault reset and a disable end in `Standby`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum MasterMode {
-    /// Walking the drives to Operation Enabled, targets seeded from the actual positions.
+    /// Walking the drives to Switched On and holding them there (power stage ready, drive
+    /// function off) until [`Master::enable`]. A drive in Fault is left in Fault: the fault
+    /// latches and only [`Master::fault_reset`] resets it.
     #[default]
+    Standby,
+    /// The operator's fault reset: the rising edge of controlword bit 7, then on to
+    /// Switched On; `Standby` when every drive is there.
+    Resetting,
+    /// The operator's enable: walking the drives to Operation Enabled, targets seeded from
+    /// the actual positions.
     Enabling,
     /// All drives follow the commanded targets.
     Operational,
@@ -31,6 +40,17 @@ pub enum MasterMode {
     /// Shutting down at rest (controlword Shutdown, 0x06): the drives leave Operation
     /// Enabled for Ready to Switch On, power stage off (see [`Master::disable`]).
     Disabled,
+}
+
+impl MasterMode {
+    /// The drive state this mode walks every drive to, if it walks them.
+    fn goal_state(self) -> Option<DriveState> {
+        match self {
+            Self::Standby | Self::Resetting => Some(DriveState::SwitchedOn),
+            Self::Enabling => Some(DriveState::OperationEnabled),
+            Self::Operational | Self::QuickStop | Self::Fault | Self::Disabled => None,
+        }
+    }
 }
 
 /// Why the master stopped the drives.
@@ -300,10 +320,28 @@ pub enum BringUpError {
         node: u8,
         position: f64,
     },
-    #[error("enabling the drives failed: {0:?}")]
-    Fault(Fault),
     #[error(transparent)]
     Config(#[from] crate::config::ConfigError),
+    #[error(transparent)]
+    Bus(#[from] CanError),
+}
+
+/// Why [`Master::enable`] was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum EnableError {
+    #[error("a fault is latched ({0:?}): fault-reset first")]
+    Faulted(Fault),
+    #[error("joint {joint} (node {node}) is {state:?}, not Switched On yet")]
+    NotSwitchedOn {
+        joint: usize,
+        node: u8,
+        state: DriveState,
+    },
+    #[error("the drives are being reset or disabled")]
+    Busy,
+    /// While walking to Operation Enabled ([`Master::run_until_enabled`]).
+    #[error("fault while enabling: {0:?}")]
+    FaultWhileEnabling(Fault),
     #[error(transparent)]
     Bus(#[from] CanError),
 }
@@ -340,6 +378,8 @@ pub struct Master<T: CanTransport> {
     stats: BusStats,
     cycle: u64,
     next_heartbeat_ns: u64,
+    /// Until every node was started: heartbeats may still tell of pre-operational.
+    bringing_up: bool,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -353,7 +393,11 @@ impl<T: CanTransport> std::fmt::Debug for Master<T> {
 }
 
 impl<T: CanTransport> Master<T> {
-    /// Brings every configured node up and to Operation Enabled (see docs/joints.md).
+    /// Brings every configured node up, configures it and walks it to Switched On, where it
+    /// waits for the operator's [`enable`](Self::enable) (see docs/joints.md). Never enables
+    /// and never resets a fault: a drive found in Fault latches a fault this master carries
+    /// (the operator's [`fault_reset`](Self::fault_reset) clears it), so a restarted driver
+    /// powers nothing by itself.
     pub fn bring_up(
         config: JointsConfig,
         bus: T,
@@ -373,11 +417,12 @@ impl<T: CanTransport> Master<T> {
             config,
             clock,
             drives,
-            mode: MasterMode::Enabling,
+            mode: MasterMode::Standby,
             fault: None,
             stats: BusStats::default(),
             cycle: 0,
             next_heartbeat_ns: now,
+            bringing_up: true,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -392,7 +437,7 @@ impl<T: CanTransport> Master<T> {
         for drive in master.active_drives_mut() {
             drive.last_heartbeat_ns = now;
         }
-        master.run_until_enabled()?;
+        master.run_until_standby()?;
         Ok(master)
     }
 
@@ -526,14 +571,14 @@ impl<T: CanTransport> Master<T> {
     }
 
     /// [`write`](Self::write) of an object in [`OPTIONAL_OBJECTS`]: a drive without it gets
-    /// a warning and goes on.
+    /// a warning and goes on. Returns whether the drive has it.
     fn write_optional(
         &mut self,
         joint: usize,
         index: u16,
         sub: u8,
         value: Value,
-    ) -> Result<(), BringUpError> {
+    ) -> Result<bool, BringUpError> {
         match self.write(joint, index, sub, value) {
             Err(BringUpError::Sdo {
                 error: SdoError::Aborted { code, .. },
@@ -549,9 +594,9 @@ impl<T: CanTransport> Master<T> {
                     "the drive has no {what} ({}): not written",
                     Address::new(index, sub)
                 );
-                Ok(())
+                Ok(false)
             }
-            other => other,
+            other => other.map(|()| true),
         }
     }
 
@@ -626,8 +671,9 @@ impl<T: CanTransport> Master<T> {
             self.disable_pdo(joint, 0x1800 + n)?;
         }
         let (low, high) = (cfg.to_counts(cfg.lower), cfg.to_counts(cfg.upper));
-        self.write_optional(joint, 0x607d, 1, Value::i32(low.min(high)))?;
-        self.write_optional(joint, 0x607d, 2, Value::i32(low.max(high)))?;
+        if self.write_optional(joint, 0x607d, 1, Value::i32(low.min(high)))? {
+            self.write_optional(joint, 0x607d, 2, Value::i32(low.max(high)))?;
+        }
         let window = (cfg.following_error_rad * cfg.counts_per_rad).abs().round() as u32;
         self.write_optional(joint, 0x6065, 0, Value::u32(window))?;
         self.write_optional(joint, 0x6066, 0, Value::u16(cfg.following_error_timeout_ms))?;
@@ -675,8 +721,11 @@ impl<T: CanTransport> Master<T> {
     /// 0x1018 vendor and product: logged, and checked against the profile's. A swapped
     /// node id would otherwise drive the wrong axis.
     fn check_identity(&mut self, joint: usize) -> Result<(), BringUpError> {
+        // CiA 301 makes only the vendor id mandatory.
         let vendor = self.read(joint, 0x1018, 1)?.as_u32();
-        let product = self.read(joint, 0x1018, 2)?.as_u32();
+        let product = self
+            .read_if_present(joint, 0x1018, 2)?
+            .map_or(0, |value| value.as_u32());
         let cfg = self.joint_config(joint);
         tracing::info!(
             joint = cfg.name,
@@ -768,17 +817,39 @@ impl<T: CanTransport> Master<T> {
         }
     }
 
-    fn run_until_enabled(&mut self) -> Result<(), BringUpError> {
-        // Four transitions at most, each with its own time-out: the supervision ends this.
+    /// Cycles until every drive is Switched On or a fault latched (then the master stays
+    /// up in `Fault`, for the operator to see and reset). Three transitions at most, each
+    /// with its own time-out: the supervision ends this.
+    fn run_until_standby(&mut self) -> Result<(), CanError> {
+        // The first cycle's heartbeats may still be from before NMT start.
+        self.cycle(MotionRequest::Stop)?;
+        self.bringing_up = false;
         loop {
-            let report = self.cycle(MotionRequest::Stop)?;
-            if let Some(fault) = report.new_fault {
-                return Err(BringUpError::Fault(fault));
-            }
-            if self.mode == MasterMode::Operational {
+            if self.fault.is_some() {
+                tracing::error!(fault = ?self.fault, "a drive faulted at bring-up: left in Fault until the operator's fault reset");
                 return Ok(());
             }
+            if self.all_in(DriveState::SwitchedOn) {
+                return Ok(());
+            }
+            self.cycle(MotionRequest::Stop)?;
         }
+    }
+
+    fn all_in(&self, state: DriveState) -> bool {
+        self.drives[..self.joints].iter().all(|d| d.state == state)
+    }
+
+    /// Cycles (holding still) until [`enable`](Self::enable) has every drive in Operation
+    /// Enabled: for tools and tests that drive the master themselves.
+    pub fn run_until_enabled(&mut self) -> Result<(), EnableError> {
+        self.enable()?;
+        while self.mode != MasterMode::Operational {
+            if let Some(fault) = self.cycle(MotionRequest::Stop)?.new_fault {
+                return Err(EnableError::FaultWhileEnabling(fault));
+            }
+        }
+        Ok(())
     }
 
     /// Handles a frame outside the TPDO collection: heartbeats, emergencies, late TPDOs.
@@ -788,9 +859,9 @@ impl<T: CanTransport> Master<T> {
             if let Some(joint) = self.joint_of(node) {
                 let drive = &mut self.drives[joint];
                 drive.last_heartbeat_ns = now;
-                // Until enabled, a heartbeat may still tell of pre-operational from before
-                // NMT start; the state is judged only from heartbeats sent afterwards.
-                drive.heartbeat_state = (self.mode != MasterMode::Enabling).then_some(state);
+                // At bring-up a heartbeat may still tell of pre-operational from before NMT
+                // start; the state is judged only from heartbeats sent afterwards.
+                drive.heartbeat_state = (!self.bringing_up).then_some(state);
             }
         } else if let Some((node, emergency)) = Emergency::decode(frame) {
             if let Some(joint) = self.joint_of(node) {
@@ -884,12 +955,13 @@ impl<T: CanTransport> Master<T> {
         self.send(&pdo::sync_frame())?;
         self.collect()?;
         let new_fault = self.supervise();
-        if self.mode == MasterMode::Enabling
-            && self.drives[..self.joints]
-                .iter()
-                .all(|d| d.state == DriveState::OperationEnabled)
-        {
+        if self.mode == MasterMode::Enabling && self.all_in(DriveState::OperationEnabled) {
+            tracing::info!("every drive in Operation Enabled: operational");
             self.mode = MasterMode::Operational;
+        }
+        if self.mode == MasterMode::Resetting && self.all_in(DriveState::SwitchedOn) {
+            tracing::info!("faults reset, every drive Switched On: standby (enable needed)");
+            self.mode = MasterMode::Standby;
         }
         Ok(CycleReport {
             cycle: self.cycle,
@@ -907,16 +979,27 @@ impl<T: CanTransport> Master<T> {
             let to_rad = self.config.joints[joint].to_rad(self.drives[joint].actual);
             let drive = &mut self.drives[joint];
             let Some(limits) = drive.limits else { continue };
+            // Seeded from the actual position until enabled: enabling never jumps.
+            let seeded = Motion {
+                position: to_rad.clamp(limits.lower, limits.upper),
+                velocity: 0.0,
+            };
             match self.mode {
+                MasterMode::Standby | MasterMode::Resetting => {
+                    drive.motion = seeded;
+                    let reset = self.mode == MasterMode::Resetting;
+                    let command =
+                        state::next_switch_on_command(drive.state, drive.controlword, reset)
+                            .unwrap_or(Command::SwitchOn);
+                    drive.controlword = command.controlword();
+                }
                 MasterMode::Enabling => {
-                    // Seeded from the actual position until enabled: enabling never jumps.
                     if drive.state != DriveState::OperationEnabled {
-                        drive.motion = Motion {
-                            position: to_rad.clamp(limits.lower, limits.upper),
-                            velocity: 0.0,
-                        };
+                        drive.motion = seeded;
                     }
+                    // A drive that faults now latches (see `supervise`): no reset here.
                     let command = state::next_enable_command(drive.state, drive.controlword)
+                        .filter(|command| *command != Command::FaultReset)
                         .unwrap_or(Command::EnableOperation);
                     drive.controlword = command.controlword();
                 }
@@ -1029,10 +1112,15 @@ impl<T: CanTransport> Master<T> {
                 Some(FaultReason::Emergency(emergency))
             } else if drive.missing_tpdo_cycles >= self.config.timeouts.missing_tpdo_cycles {
                 Some(FaultReason::MissingTpdo)
-            } else if self.mode == MasterMode::Enabling {
-                (drive.state != DriveState::OperationEnabled
-                    && self.cycle - drive.state_since_cycle >= transition_cycles)
-                    .then_some(FaultReason::TransitionTimeout { state: drive.state })
+            } else if let Some(goal) = self.mode.goal_state() {
+                let in_fault = word & status::FAULT != 0;
+                if in_fault && self.mode != MasterMode::Resetting {
+                    Some(FaultReason::DriveFault { statusword: word })
+                } else {
+                    (drive.state != goal
+                        && self.cycle - drive.state_since_cycle >= transition_cycles)
+                        .then_some(FaultReason::TransitionTimeout { state: drive.state })
+                }
             } else if self.mode != MasterMode::Operational {
                 None
             } else if word & status::FAULT != 0 {
@@ -1099,18 +1187,78 @@ impl<T: CanTransport> Master<T> {
         Ok(false)
     }
 
-    /// Quick stop of every drive (controlword 0x02) until [`Self::reset_and_enable`].
+    /// Quick stop of every drive (controlword 0x02) until [`Self::standby`] (or a fault
+    /// reset, after a fault).
     pub fn quick_stop(&mut self) {
         if self.mode != MasterMode::Fault {
             self.mode = MasterMode::QuickStop;
         }
     }
 
-    /// Clears the latched fault and walks every drive back to Operation Enabled (fault reset
-    /// on a rising edge of bit 7), targets seeded from the actual positions.
-    pub fn reset_and_enable(&mut self) {
+    /// The operator's enable: from `Standby` with every drive Switched On, on to Operation
+    /// Enabled (`Enabling`, then `Operational`), holding where the joints are. Refused with
+    /// a latched fault or while a drive is not yet Switched On; already enabled is fine.
+    pub fn enable(&mut self) -> Result<(), EnableError> {
+        match self.mode {
+            MasterMode::Enabling | MasterMode::Operational => return Ok(()),
+            MasterMode::Fault => {
+                return Err(EnableError::Faulted(
+                    self.fault.expect("Fault mode carries its fault"),
+                ));
+            }
+            MasterMode::Resetting | MasterMode::Disabled | MasterMode::QuickStop => {
+                return Err(EnableError::Busy);
+            }
+            MasterMode::Standby => {}
+        }
+        if let Some(joint) =
+            (0..self.joints).find(|&j| self.drives[j].state != DriveState::SwitchedOn)
+        {
+            let drive = &self.drives[joint];
+            return Err(EnableError::NotSwitchedOn {
+                joint,
+                node: drive.node,
+                state: drive.state,
+            });
+        }
+        tracing::info!("operator enable: drives to Operation Enabled");
+        self.enter(MasterMode::Enabling);
+        Ok(())
+    }
+
+    /// The operator's fault reset: clears the latched fault and walks every drive back to
+    /// Switched On (the fault-reset edge of bit 7 for those in Fault) — `Resetting`, then
+    /// `Standby`; [`enable`](Self::enable) is still needed. Returns whether a fault was
+    /// latched (without one nothing changes).
+    pub fn fault_reset(&mut self) -> bool {
+        if self.mode != MasterMode::Fault {
+            return false;
+        }
+        tracing::info!(fault = ?self.fault, "operator fault reset");
         self.fault = None;
-        self.mode = MasterMode::Enabling;
+        self.enter(MasterMode::Resetting);
+        true
+    }
+
+    /// The operator's disable (the joints at rest): every drive back to Switched On
+    /// (Disable Operation), `Standby`. Nothing to do in `Standby`, `Resetting`, `Fault` or
+    /// `Disabled`; returns whether the mode changed.
+    pub fn standby(&mut self) -> bool {
+        if !matches!(
+            self.mode,
+            MasterMode::Enabling | MasterMode::Operational | MasterMode::QuickStop
+        ) {
+            return false;
+        }
+        tracing::info!("operator disable: drives to Switched On");
+        self.enter(MasterMode::Standby);
+        true
+    }
+
+    /// Starts `mode` afresh: transition time-outs count from now, old emergencies and
+    /// following errors forgotten, targets seeded from the actual positions.
+    fn enter(&mut self, mode: MasterMode) {
+        self.mode = mode;
         let cycle = self.cycle;
         for joint in 0..self.joints {
             let actual = self.actual(joint);

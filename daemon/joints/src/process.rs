@@ -12,8 +12,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use vservo_can::{CanError, CanTransport, open_transport};
 use vservo_messages::latency::LatencyWindow;
 use vservo_messages::{
-    BusStatistics, FAULT_LATCHED, Inlet, JointSetpoint, JointState, JointStreamState, MessageError,
-    Outlet, Services, Shutdown, Sleeper, Stamp, open_node,
+    BusStatistics, CommandServer, DrivesMode, FAULT_LATCHED, Inlet, JointSetpoint, JointState,
+    JointStreamState, JointsCommand, JointsRequest, JointsResponse, MessageError, Outlet, Services,
+    Shutdown, Sleeper, Stamp, Text, open_node,
 };
 
 use vservo_runtime::{ConfigFileError, SupervisionError, Supervisor, apply_realtime};
@@ -22,7 +23,7 @@ use crate::MAX_JOINTS;
 use crate::clock::MonotonicClock;
 use crate::config::JointsConfig;
 use crate::driver::{JointDriver, JointStates, SetPoint, StreamState, Submitted};
-use crate::master::{BringUpError, Master};
+use crate::master::{BringUpError, Master, MasterMode};
 pub use crate::process_config::ProcessConfig;
 
 /// Why the process cannot run.
@@ -100,6 +101,58 @@ fn stream_code(stream: StreamState) -> u32 {
     state as u32
 }
 
+fn drives_mode(mode: MasterMode) -> DrivesMode {
+    match mode {
+        MasterMode::Standby => DrivesMode::Standby,
+        MasterMode::Resetting => DrivesMode::Resetting,
+        MasterMode::Enabling => DrivesMode::Enabling,
+        MasterMode::Operational => DrivesMode::Operational,
+        MasterMode::QuickStop => DrivesMode::QuickStop,
+        MasterMode::Fault => DrivesMode::Fault,
+        MasterMode::Disabled => DrivesMode::Disabled,
+    }
+}
+
+/// The operator's command to the drives, carried out in the cycle's thread between two
+/// cycles (the transitions run in the cycles that follow).
+fn handle_command<T: CanTransport>(
+    driver: &mut JointDriver<T>,
+    request: &JointsRequest,
+    stopping: bool,
+) -> JointsResponse {
+    let refused = |reason: &str| (false, Text::new(reason));
+    let (accepted, reason) = match JointsCommand::from_code(request.command) {
+        _ if stopping => refused("the joint driver is shutting down"),
+        None => refused("unknown command"),
+        Some(JointsCommand::Enable) => match driver.enable() {
+            Ok(()) => (true, Text::default()),
+            Err(error) => refused(&error.to_string()),
+        },
+        Some(JointsCommand::Disable) => {
+            driver.disable();
+            (true, Text::default())
+        }
+        Some(JointsCommand::FaultReset) => {
+            if driver.fault_reset() {
+                (true, Text::default())
+            } else {
+                refused("no fault latched")
+            }
+        }
+    };
+    tracing::info!(
+        command = request.command,
+        accepted,
+        reason = reason.as_str(),
+        "operator command to the drives"
+    );
+    JointsResponse {
+        accepted: u32::from(accepted),
+        drives_mode: drives_mode(driver.master().mode()) as u32,
+        reason,
+    }
+}
+
 fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow) -> JointState {
     let mut message = JointState {
         applied,
@@ -113,6 +166,7 @@ fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow
         applied_cycle: states.applied_cycle.unwrap_or(0),
         count: states.joints as u32,
         stream_state: stream_code(states.stream),
+        drives_mode: drives_mode(states.mode) as u32,
         bus: BusStatistics {
             frames_sent: states.bus.frames_sent,
             frames_received: states.bus.frames_received,
@@ -200,14 +254,15 @@ fn take_set_points<T: CanTransport>(
 /// cycle sleeps to its deadline, takes the set points that came meanwhile, and runs (see
 /// docs/joints.md, "The bus cycle").
 ///
-/// Restart safety: set points of a session that began before this call are never followed
-/// (a restarted driver holds until the operator's next `start`). `supervisor` gets a beat
-/// per cycle and `STOPPING=1` at the controlled stop; `shown` the counters of the status
-/// line.
+/// Restart safety: the drives wait in standby until the operator's enable on `commands`
+/// (never enabled by this function), and set points of a session that began before the
+/// enable are never followed. `supervisor` gets a beat per cycle and `STOPPING=1` at the
+/// controlled stop; `shown` the counters of the status line.
 pub fn run_driver<T: CanTransport>(
     driver: &mut JointDriver<T>,
     set_points: &Inlet<JointSetpoint, ()>,
     states_out: &Outlet<JointState, ()>,
+    commands: &CommandServer<JointsRequest, JointsResponse>,
     shutdown: &Shutdown,
     supervisor: &Supervisor,
     shown: &Shown,
@@ -224,6 +279,7 @@ pub fn run_driver<T: CanTransport>(
     // the cycle.
     let mut sleeper = Sleeper::new(shutdown);
     sleeper.attach(&set_points.listener)?;
+    sleeper.attach(&commands.listener)?;
     loop {
         supervisor.beat();
         let deadline_ns = driver.await_deadline();
@@ -234,8 +290,10 @@ pub fn run_driver<T: CanTransport>(
                 supervisor.stopping();
             }
             driver.stop();
+            commands.answer_pending(|request| handle_command(driver, request, true))?;
         } else {
             sleeper.drain()?;
+            commands.answer_pending(|request| handle_command(driver, request, false))?;
             if let Some(newest) =
                 take_set_points(set_points, set_point_service, driver, &mut stats)?
             {
@@ -283,8 +341,8 @@ pub fn run_driver<T: CanTransport>(
 #[derive(Debug, Default)]
 pub struct Shown {
     stream: AtomicU64,
-    /// 1 when the master is operational.
-    operational: AtomicU64,
+    /// [`DrivesMode`] code.
+    mode: AtomicU64,
     faulted: AtomicU64,
     overruns: AtomicU64,
 }
@@ -293,10 +351,8 @@ impl Shown {
     fn record(&self, states: &JointStates) {
         self.stream
             .store(u64::from(stream_code(states.stream)), Ordering::Relaxed);
-        self.operational.store(
-            u64::from(states.mode == crate::master::MasterMode::Operational),
-            Ordering::Relaxed,
-        );
+        self.mode
+            .store(drives_mode(states.mode) as u64, Ordering::Relaxed);
         self.faulted
             .store(u64::from(states.fault.is_some()), Ordering::Relaxed);
         self.overruns.store(states.bus.overruns, Ordering::Relaxed);
@@ -315,12 +371,8 @@ impl Shown {
             }
         };
         format!(
-            "{}; {stream}; cycle {rate_hz:.0} Hz; {} overruns{}",
-            if self.operational.load(Ordering::Relaxed) == 1 {
-                "drives operational"
-            } else {
-                "drives not operational"
-            },
+            "drives {}; {stream}; cycle {rate_hz:.0} Hz; {} overruns{}",
+            vservo_messages::drives_mode_name(self.mode.load(Ordering::Relaxed) as u32),
             self.overruns.load(Ordering::Relaxed),
             if self.faulted.load(Ordering::Relaxed) == 1 {
                 "; DRIVE FAULT"
@@ -342,6 +394,7 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
     let services = Services::new(&node, &config.namespace);
     let set_points = services.joint_setpoints()?.inlet()?;
     let states_out = services.joint_states()?.outlet()?;
+    let commands = services.joints_commands()?.server()?;
     let bus = open_transport(&config.interface).map_err(|error| ProcessError::Open {
         interface: config.interface.clone(),
         error,
@@ -358,19 +411,22 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
         joints = master.joints(),
         interface = config.interface,
         namespace = config.namespace,
-        "drives operational"
+        mode = ?master.mode(),
+        "drives brought up: waiting for the operator's enable"
     );
     let mut driver = JointDriver::new(master);
-    // Ready: services open, bus open, every drive answered and enabled.
+    // Ready: services open, bus open, every drive answered and is Switched On (or its
+    // fault latched, for the operator to see).
     let shown = Arc::new(Shown::default());
     shown.record(driver.states());
     {
         let shown = shown.clone();
         supervisor.ready(
             &format!(
-                "{} drives operational on {}; waiting for set points (start)",
+                "{} drives on {}: {}",
                 driver.master().joints(),
-                config.interface
+                config.interface,
+                drives_mode(driver.master().mode()).name()
             ),
             Box::new(move |rate| shown.line(rate)),
         );
@@ -379,6 +435,7 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
         &mut driver,
         &set_points,
         &states_out,
+        &commands,
         shutdown,
         &supervisor,
         &shown,

@@ -23,7 +23,10 @@ use vservo_joints::master::Master;
 use vservo_joints::process::run_driver;
 use vservo_joints_rig::Controller;
 use vservo_math::robot::JointLag;
-use vservo_messages::{JointStreamState, Services, Shutdown, monotonic_now_ns, open_node};
+use vservo_messages::{
+    DrivesMode, JointStreamState, JointsCommand, JointsRequest, Services, Shutdown,
+    monotonic_now_ns, open_node,
+};
 use vservo_sim::amplifier::cell::SimulatedJoints;
 use vservo_test_support::unique_name;
 
@@ -114,6 +117,7 @@ fn sync_keeps_the_bus_period_whatever_the_camera_does() {
         let services = Services::new(&node, &driver_namespace);
         let set_points = services.joint_setpoints().unwrap().inlet().unwrap();
         let states = services.joint_states().unwrap().outlet().unwrap();
+        let commands = services.joints_commands().unwrap().server().unwrap();
         let shutdown = Shutdown::install().unwrap();
         let supervisor = vservo_runtime::Supervisor::start().unwrap();
         let shown = vservo_joints::process::Shown::default();
@@ -121,6 +125,7 @@ fn sync_keeps_the_bus_period_whatever_the_camera_does() {
             &mut driver,
             &set_points,
             &states,
+            &commands,
             &shutdown,
             &supervisor,
             &shown,
@@ -137,6 +142,32 @@ fn sync_keeps_the_bus_period_whatever_the_camera_does() {
         controller.collect();
     }
     let initial_positions = controller.received[0].positions;
+    // The drives wait in standby until the operator's enable, as `vservoctl enable` sends it.
+    assert_eq!(
+        controller.received[0].drives_mode,
+        DrivesMode::Standby as u32
+    );
+    let (operator, _) = open_node("bus-cycle-operator").unwrap();
+    let enable = Services::new(&operator, &namespace)
+        .joints_commands()
+        .unwrap()
+        .client()
+        .unwrap()
+        .call(
+            JointsRequest {
+                command: JointsCommand::Enable as u32,
+                ..JointsRequest::default()
+            },
+            PATIENCE,
+        )
+        .unwrap();
+    assert_eq!(enable.accepted, 1, "{}", enable.reason.as_str());
+    while controller.received.last().map(|s| s.drives_mode) != Some(DrivesMode::Operational as u32)
+    {
+        assert!(start.elapsed() < PATIENCE, "not enabled");
+        std::thread::sleep(Duration::from_millis(2));
+        controller.collect();
+    }
 
     // Publish times by sequence (index 0 unused), and each phase's time span.
     let mut published = vec![0u64];

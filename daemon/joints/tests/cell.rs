@@ -99,3 +99,17 @@ fn an_implausible_set_point_is_refused_and_the_arm_stops() {
 fn bring_up_configures_real_drives() {
     scenarios::bring_up_configures_real_drives("crs-a255.toml", WINDOW_MS, bus());
 }
+
+#[test]
+fn a_restarted_driver_leaves_a_faulted_drive_disabled() {
+    scenarios::a_restarted_driver_leaves_a_faulted_drive_disabled(
+        "crs-a255.toml",
+        WINDOW_MS,
+        bus(),
+    );
+}
+
+#[test]
+fn disable_stops_and_returns_to_standby() {
+    scenarios::disable_stops_and_returns_to_standby("crs-a255.toml", WINDOW_MS, bus());
+}

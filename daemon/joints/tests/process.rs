@@ -18,7 +18,7 @@ use vservo_joints::clock::MonotonicClock;
 use vservo_joints::config::JointsConfig;
 use vservo_joints_rig::{Children, Controller, Stream, follow_hold_stop};
 use vservo_math::robot::JointLag;
-use vservo_messages::{JointState, JointStreamState, monotonic_now_ns};
+use vservo_messages::{DrivesMode, JointState, JointStreamState, monotonic_now_ns};
 use vservo_sim::amplifier::cell::SimulatedJoints;
 use vservo_test_support::{ScratchDir, unique_name};
 
@@ -203,6 +203,7 @@ fn steady_set_points_are_written_within_one_bus_period() {
     let mut children = Children::default();
     children.push("vservo-joints", rig.start_driver());
     while !controller.receive(Duration::from_secs(5)) {}
+    controller.enable();
 
     let clock = MonotonicClock;
     let mut next = monotonic_now_ns() + 3_700_000;
@@ -298,6 +299,7 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     stream_for(&mut controller, 0, (0, 0), &mut sequence, &|states| {
         !states.is_empty()
     });
+    controller.enable();
     let session_7 = (7, monotonic_now_ns());
     stream_for(
         &mut controller,
@@ -331,6 +333,11 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
             "the restarted driver took up the old session: {state:?}"
         );
         assert_eq!(state.applied.sequence, 0, "applied a set point: {state:?}");
+        assert_ne!(
+            state.drives_mode,
+            DrivesMode::Operational as u32,
+            "the restarted driver enabled the drives by itself"
+        );
         for joint in 0..JOINTS {
             assert!(
                 (state.positions[joint] - held_at[joint]).abs() < 1e-5,
@@ -342,7 +349,9 @@ fn a_restarted_joint_driver_ignores_the_running_session_until_a_new_start() {
     }
     let held_states = after_restart.len();
 
-    // The operator's `start`: session 8 begins now, its sequence from 1; the driver follows.
+    // The operator's `enable` and `start`: session 8 begins now, its sequence from 1; the
+    // driver follows.
+    controller.enable();
     let session_8 = (8, monotonic_now_ns());
     let mut sequence_8 = 0;
     let resumed = controller.received.len();

@@ -31,7 +31,8 @@ pub use paths::{IpcConfigError, ipc_config};
 pub use payloads::*;
 pub use services::{
     CommandClient, CommandServer, CommandService, DEFAULT_NAMESPACE, FRAME_QOS, Inlet,
-    OperatorService, Outlet, STATE_QOS, Services, Stream, StreamQos, TrackerService, events, names,
+    JointsService, OperatorService, Outlet, STATE_QOS, Services, Stream, StreamQos, TrackerService,
+    events, names,
 };
 pub use shutdown::Shutdown;
 pub use sleeper::{MAX_LISTENERS, Sleeper, SleeperError, wait_for_notification};

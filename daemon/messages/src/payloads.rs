@@ -284,7 +284,8 @@ pub struct JointState {
     /// asked for and the largest the joint's velocity limit allowed (rad / cm).
     pub refused_sequence: u64,
     pub refused_joint: u32,
-    pub reserved_refusal: u32,
+    /// [`DrivesMode`] code: what the joint driver's master does with the drives.
+    pub drives_mode: u32,
     pub refused_increment: f64,
     pub refused_limit: f64,
 }
@@ -317,6 +318,108 @@ impl JointStreamState {
             _ => None,
         }
     }
+}
+
+/// What the joint driver does with the drives (`JointState::drives_mode`,
+/// `JointsResponse::drives_mode`). The drives move only in `Operational`, which only the
+/// operator's enable reaches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum DrivesMode {
+    /// Switched On (power stage ready, drive function off): waiting for the operator's
+    /// enable. Where bring-up, a fault reset and a disable end.
+    Standby = 1,
+    /// The operator's fault reset: walking the drives from Fault back to Switched On.
+    Resetting = 2,
+    /// The operator's enable: walking the drives to Operation Enabled.
+    Enabling = 3,
+    /// Every drive follows the commanded targets.
+    Operational = 4,
+    /// Quick stop commanded.
+    QuickStop = 5,
+    /// A fault latched: drives quick-stopped until the operator's fault reset.
+    Fault = 6,
+    /// Shutting down: power stages off.
+    Disabled = 7,
+}
+
+impl DrivesMode {
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::Standby),
+            2 => Some(Self::Resetting),
+            3 => Some(Self::Enabling),
+            4 => Some(Self::Operational),
+            5 => Some(Self::QuickStop),
+            6 => Some(Self::Fault),
+            7 => Some(Self::Disabled),
+            _ => None,
+        }
+    }
+
+    /// For the operator (`vservoctl status`, refusals).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Standby => "switched on, not enabled",
+            Self::Resetting => "resetting faults",
+            Self::Enabling => "enabling",
+            Self::Operational => "operational",
+            Self::QuickStop => "quick stop",
+            Self::Fault => "fault latched",
+            Self::Disabled => "disabled",
+        }
+    }
+}
+
+/// The name of a [`JointState::drives_mode`] code ("unknown" for none).
+pub fn drives_mode_name(code: u32) -> &'static str {
+    DrivesMode::from_code(code).map_or("unknown", DrivesMode::name)
+}
+
+/// Commands to the joint driver (`JointsRequest::command`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum JointsCommand {
+    /// Standby → Operational: every drive to Operation Enabled, holding where it is.
+    Enable = 1,
+    /// A controlled stop, then every drive back to Switched On (standby).
+    Disable = 2,
+    /// Clears a latched fault: the drives get the fault-reset edge and return to standby
+    /// (an `Enable` is still needed).
+    FaultReset = 3,
+}
+
+impl JointsCommand {
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            1 => Some(Self::Enable),
+            2 => Some(Self::Disable),
+            3 => Some(Self::FaultReset),
+            _ => None,
+        }
+    }
+}
+
+/// A request to the joint driver.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("VservoJointsRequest")]
+pub struct JointsRequest {
+    /// [`JointsCommand`] code.
+    pub command: u32,
+    pub reserved: u32,
+}
+
+/// The joint driver's answer.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("VservoJointsResponse")]
+pub struct JointsResponse {
+    /// 1 if the command was taken, 0 if refused (then `reason` says why).
+    pub accepted: u32,
+    /// [`DrivesMode`] code after the command was taken.
+    pub drives_mode: u32,
+    pub reason: Text,
 }
 
 /// Bit of [`JointState::fault_bits`] (above the CiA 402 error register in the low byte) for

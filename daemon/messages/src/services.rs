@@ -30,8 +30,9 @@ use iceoryx2::service::port_factory::{event, publish_subscribe, request_response
 
 use crate::MessageError;
 use crate::payloads::{
-    CameraVelocity, FrameHeader, JointSetpoint, JointState, OperatorRequest, OperatorResponse,
-    PoseEstimate, SimTruth, TrackedFeatures, TrackerRequest, TrackerResponse,
+    CameraVelocity, FrameHeader, JointSetpoint, JointState, JointsRequest, JointsResponse,
+    OperatorRequest, OperatorResponse, PoseEstimate, SimTruth, TrackedFeatures, TrackerRequest,
+    TrackerResponse,
 };
 
 /// Service names below the namespace (`<namespace>/<name>`).
@@ -53,6 +54,10 @@ pub mod names {
     /// [`OPERATOR_RESPONSES`].
     pub const OPERATOR: &str = "operator/commands";
     pub const OPERATOR_RESPONSES: &str = "operator/responses";
+    /// Request-response: enable, disable, fault reset of the drives (`vservoctl` → joint
+    /// driver); responses on [`JOINTS_RESPONSES`].
+    pub const JOINTS: &str = "joints/commands";
+    pub const JOINTS_RESPONSES: &str = "joints/responses";
 }
 
 /// The namespace of a normal installation; tests use their own so they can run in parallel.
@@ -284,6 +289,8 @@ pub struct CommandService<Req: Debug + ZeroCopySend + 'static, Resp: Debug + Zer
 pub type OperatorService = CommandService<OperatorRequest, OperatorResponse>;
 /// The tracker's commands (server: the tracker; client: the controller).
 pub type TrackerService = CommandService<TrackerRequest, TrackerResponse>;
+/// The drives' power commands (server: the joint driver; clients: `vservoctl`, tests).
+pub type JointsService = CommandService<JointsRequest, JointsResponse>;
 
 /// The answering end of a [`CommandService`]: attach [`CommandServer::listener`] to the
 /// WaitSet, then call [`CommandServer::answer_pending`] when it fires.
@@ -608,5 +615,10 @@ impl<'node> Services<'node> {
     /// The tracker's command service (server: the tracker; client: the controller).
     pub fn tracker_commands(&self) -> Result<TrackerService, MessageError> {
         self.command_service(names::TRACKER, names::TRACKER_RESPONSES)
+    }
+
+    /// The joint driver's command service (server: the joint driver; clients: `vservoctl`).
+    pub fn joints_commands(&self) -> Result<JointsService, MessageError> {
+        self.command_service(names::JOINTS, names::JOINTS_RESPONSES)
     }
 }

@@ -153,7 +153,8 @@ fn the_truth_follows_the_drives_moved_by_the_joint_master() {
     joints.timeouts.sdo_ms = 500;
     joints.heartbeat.drive_consumer_ms = 1000;
     joints.heartbeat.master_consumer_ms = 1000;
-    let master = Master::bring_up(joints, master_bus, Box::new(MonotonicClock)).unwrap();
+    let mut master = Master::bring_up(joints, master_bus, Box::new(MonotonicClock)).unwrap();
+    master.run_until_enabled().unwrap();
     let mut driver = JointDriver::new(master);
     assert_eq!(driver.states().mode, MasterMode::Operational);
 

@@ -37,7 +37,8 @@ fn simulated_drives_serve_a_master_in_another_process_on_the_user_bus() {
     assert!(ready.contains("5 drives on user:"), "{ready:?}");
 
     let member = ShmBusMember::open(&bus).unwrap();
-    let master = Master::bring_up(config.clone(), member, Box::new(MonotonicClock)).unwrap();
+    let mut master = Master::bring_up(config.clone(), member, Box::new(MonotonicClock)).unwrap();
+    master.run_until_enabled().unwrap();
     let mut driver = JointDriver::new(master);
     let start = driver.states().commanded;
     for joint in 0..config.joints.len() {

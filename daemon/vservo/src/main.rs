@@ -147,7 +147,14 @@ fn up(config: &std::path::Path, options: UpOptions) -> Result<(), LaunchError> {
     let config = LauncherConfig::load(config)?;
     let plan = Plan::new(&config, &options)?;
     let report = match start(plan, stop) {
-        Ok(stack) => stack.wait()?,
+        Ok(stack) => {
+            // Nothing powers the drives but the operator.
+            tracing::info!(
+                namespace = stack.namespace(),
+                "drives switched on, not enabled: `vservoctl enable`, then `vservoctl start`"
+            );
+            stack.wait()?
+        }
         Err(LaunchError::StopRequested) => {
             tracing::info!("stopped during start-up");
             return Ok(());

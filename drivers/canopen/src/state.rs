@@ -128,6 +128,22 @@ pub fn next_enable_command(state: DriveState, last: u16) -> Option<Command> {
     }
 }
 
+/// The next command on the way to Switched On (power stage ready, drive function disabled:
+/// where the master waits for the operator's enable), or `None` when there. A drive in Fault
+/// gets the fault-reset edge only when `reset` (the operator's fault reset); otherwise it is
+/// left in Fault with bit 7 low.
+pub fn next_switch_on_command(state: DriveState, last: u16, reset: bool) -> Option<Command> {
+    match state {
+        DriveState::SwitchedOn => None,
+        // Disable Operation (transition 5) is the Switch On controlword.
+        DriveState::OperationEnabled => Some(Command::SwitchOn),
+        DriveState::Fault | DriveState::FaultReactionActive if !reset => {
+            Some(Command::DisableVoltage)
+        }
+        _ => next_enable_command(state, last),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -196,5 +212,29 @@ mod tests {
             Some(Command::EnableOperation)
         );
         assert_eq!(next_enable_command(DriveState::OperationEnabled, 0), None);
+    }
+
+    #[test]
+    fn switching_on_stops_before_enable_and_resets_faults_only_when_asked() {
+        let towards = |state, reset| next_switch_on_command(state, 0x00, reset);
+        assert_eq!(
+            towards(DriveState::Fault, false),
+            Some(Command::DisableVoltage)
+        );
+        assert_eq!(towards(DriveState::Fault, true), Some(Command::FaultReset));
+        assert_eq!(
+            towards(DriveState::SwitchOnDisabled, false),
+            Some(Command::Shutdown)
+        );
+        assert_eq!(
+            towards(DriveState::ReadyToSwitchOn, false),
+            Some(Command::SwitchOn)
+        );
+        assert_eq!(towards(DriveState::SwitchedOn, false), None);
+        assert_eq!(
+            towards(DriveState::OperationEnabled, false),
+            Some(Command::SwitchOn),
+            "disable operation"
+        );
     }
 }

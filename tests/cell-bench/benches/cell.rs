@@ -26,8 +26,9 @@ use vservo_cell_bench::report::{self, ProcessCpu, RunReport};
 use vservo_launcher::{LaunchError, LauncherConfig, Plan, StopFlag, UpOptions, start};
 use vservo_messages::iceoryx2::prelude::{IceoryxSend, ZeroCopySend};
 use vservo_messages::{
-    ControllerState, GoalKind, LawCode, MessageError, OperatorCommand, OperatorRequest,
-    OperatorResponse, Services, Stream, drain, monotonic_now_ns, open_node,
+    ControllerState, GoalKind, JointsCommand, JointsRequest, LawCode, MessageError,
+    OperatorCommand, OperatorRequest, OperatorResponse, Services, Stream, drain, monotonic_now_ns,
+    open_node,
 };
 
 /// The processes `vservo up --sim` starts (config/vservo.toml).
@@ -270,6 +271,26 @@ fn operate(
     // loop this measures (CHANGELOG.md, the cell bench). The controller refuses `start`
     // until it has a recent, tracked frame anyway.
     std::thread::sleep(STACK_SETTLE);
+    // The drives wait in Switched On: enabled as `vservoctl enable` does it.
+    let enable = JointsRequest {
+        command: JointsCommand::Enable as u32,
+        ..JointsRequest::default()
+    };
+    let enabled = services
+        .joints_commands()?
+        .client()?
+        .call(enable, timeout)?;
+    if enabled.accepted == 0 {
+        let reason = enabled.reason.as_str().to_owned();
+        let _ = started.send(Err(BenchError::Refused {
+            command: "enable",
+            reason: reason.clone(),
+        }));
+        return Err(BenchError::Refused {
+            command: "enable",
+            reason,
+        });
+    }
     let patience = Instant::now() + Duration::from_secs(5);
     let mut response = client.call(start_request, timeout)?;
     while response.accepted == 0 && Instant::now() < patience {

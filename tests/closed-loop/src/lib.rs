@@ -290,6 +290,18 @@ impl Cell {
         }
     }
 
+    /// The operator's `vservoctl enable` then `vservoctl <start_args>` (`start`, with a law
+    /// perhaps), each retried until accepted within `timeout`: the drives wait in Switched
+    /// On until enabled, and `start` is refused until they are operational.
+    pub fn enable_and_start(
+        &self,
+        start_args: &[&str],
+        timeout: Duration,
+    ) -> Result<String, HarnessError> {
+        self.ctl_until_accepted(&["enable"], timeout)?;
+        self.ctl_until_accepted(start_args, timeout)
+    }
+
     /// Sends a command until the controller accepts it or `timeout` passes (after a restart
     /// the controller needs fresh inputs before it accepts `start`).
     pub fn ctl_until_accepted(

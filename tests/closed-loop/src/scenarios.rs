@@ -139,7 +139,7 @@ pub struct Convergence {
 pub fn servo_under(cell: &Cell, law: &str, timeout: Duration) -> Result<Convergence, HarnessError> {
     let goal = cell.settings().goal;
     let started = Instant::now();
-    cell.ctl_until_accepted(&["start", "--law", law], START_PATIENCE.max(timeout))?;
+    cell.enable_and_start(&["start", "--law", law], START_PATIENCE.max(timeout))?;
     let settled = cell.converge(&goal, started, timeout, &format!("{law} convergence"))?;
     Ok(Convergence { settled, started })
 }
@@ -165,7 +165,7 @@ pub fn retarget_mid_run(
 ) -> Result<Retarget, HarnessError> {
     let first_goal = pose(&cell.settings().goal);
     let started = Instant::now();
-    cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
+    cell.enable_and_start(&["start"], START_PATIENCE.max(timeout))?;
     let scale = cell.settings().time_scale;
     cell.wait_for_motion(started, 0.05 / scale, timeout)?;
     cell.wait_cycles(
@@ -270,7 +270,7 @@ pub fn kill_and_restart(
     let stop_cycles = stale_cycles + joints.cycles_for_ms(joints.stream.stop_after_ms);
     let max_velocity: Vec<f64> = joints.joints.iter().map(|j| j.max_velocity).collect();
     let started = Instant::now();
-    cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
+    cell.enable_and_start(&["start"], START_PATIENCE.max(timeout))?;
     cell.wait_for_motion(started, 0.05 / cell.settings().time_scale, timeout)?;
     let restarts_before = cell.restarts(victim).unwrap_or(0);
     mark(KillEvent::Kill);
@@ -311,7 +311,7 @@ pub fn kill_and_restart(
             largest_displacement(quiet),
         )
     };
-    cell.ctl_until_accepted(&["start"], START_PATIENCE.max(timeout))?;
+    cell.enable_and_start(&["start"], START_PATIENCE.max(timeout))?;
     let settled = cell.converge(&goal, resumed, timeout, "convergence after the restart")?;
     Ok(KillAndRestart {
         killed,

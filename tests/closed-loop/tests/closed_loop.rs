@@ -89,7 +89,7 @@ fn stop_brings_the_arm_to_rest_without_overshoot() {
     let cell = Cell::up(&CellSetup::named("stop")).unwrap();
     let accelerations = cell.settings().max_acceleration.clone();
     let since = Instant::now();
-    cell.ctl_until_accepted(&["start", "--law", "pbvs"], Duration::from_secs(10))
+    cell.enable_and_start(&["start", "--law", "pbvs"], Duration::from_secs(10))
         .unwrap();
     // Stop while the arm moves fast.
     cell.wait_for_motion(since, 0.1, Duration::from_secs(10))
@@ -250,7 +250,7 @@ fn retreat_under(law: &str) -> (f64, Duration) {
     .unwrap();
     start_view_is(&cell, &start);
     let since = Instant::now();
-    cell.ctl_until_accepted(&["start", "--law", law], Duration::from_secs(10))
+    cell.enable_and_start(&["start", "--law", law], Duration::from_secs(10))
         .unwrap();
     let settled = converge(&cell, &goal, since, &format!("{law} retreat case"));
     let retreat = retreat_cm(cell.record().unwrap().truths_since(since), goal[2]);

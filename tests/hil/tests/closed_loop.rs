@@ -528,7 +528,7 @@ fn stop_brings_the_arm_to_rest_without_overshoot_on_vcan_with_candump() {
         on_vcan("vcan-stop", |cell, candump| {
             let accelerations = cell.settings().max_acceleration.clone();
             let since = Instant::now();
-            cell.ctl_until_accepted(&["start", "--law", "pbvs"], converge_timeout())
+            cell.enable_and_start(&["start", "--law", "pbvs"], converge_timeout())
                 .unwrap();
             // Fast: 0.1 rad/s at the shipped rate, slowed down like the whole motion.
             cell.wait_for_motion(since, 0.1 / cell.settings().time_scale, converge_timeout())

@@ -53,6 +53,7 @@ on_vcan! {
     joints_count_answers_queued_while_the_master_stalled_on_vcan => answers_queued_while_the_master_stalled_count("crs-a465.toml");
     joints_refuse_an_implausible_set_point_on_vcan => an_implausible_set_point_is_refused_and_the_arm_stops("crs-a465.toml");
     joints_bring_up_configures_real_drives_on_vcan => bring_up_configures_real_drives("crs-a255.toml");
+    joints_a_restarted_driver_leaves_a_faulted_drive_disabled_on_vcan => a_restarted_driver_leaves_a_faulted_drive_disabled("crs-a255.toml");
 }
 
 #[test]
@@ -85,7 +86,9 @@ fn joints_candump_log_follows_the_spec() {
         || SocketCanTransport::open(BUS_A),
     )
     .unwrap();
-    let master = Master::bring_up(config.clone(), master_bus, Box::new(MonotonicClock)).unwrap();
+    let mut master =
+        Master::bring_up(config.clone(), master_bus, Box::new(MonotonicClock)).unwrap();
+    master.run_until_enabled().unwrap();
     let bring_up_cycles = master.stats().cycles;
     let mut driver = JointDriver::new(master);
     let n = config.joints.len();

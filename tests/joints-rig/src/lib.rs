@@ -15,7 +15,8 @@ pub use vservo_test_support::Children;
 
 use vservo_messages::iceoryx2::prelude::{Node, WaitSet, ipc};
 use vservo_messages::{
-    Inlet, JointSetpoint, JointState, JointStreamState, Outlet, Services, Shutdown, Stamp, Wake,
+    CommandClient, DrivesMode, Inlet, JointSetpoint, JointState, JointStreamState, JointsCommand,
+    JointsRequest, JointsResponse, MessageError, Outlet, Services, Shutdown, Stamp, Wake,
     monotonic_now_ns, open_node, wait, waitset,
 };
 
@@ -24,6 +25,8 @@ use vservo_messages::{
 pub struct Controller {
     states: Inlet<JointState, ()>,
     set_points: Outlet<JointSetpoint, ()>,
+    /// The operator's commands to the drives, as `vservoctl enable` sends them.
+    commands: CommandClient<JointsRequest, JointsResponse>,
     shutdown: Shutdown,
     waitset: WaitSet<ipc::Service>,
     pub received: Vec<JointState>,
@@ -41,9 +44,11 @@ impl Controller {
         let services = Services::new(&node, namespace);
         let states = services.joint_states().unwrap().inlet().unwrap();
         let set_points = services.joint_setpoints().unwrap().outlet().unwrap();
+        let commands = services.joints_commands().unwrap().client().unwrap();
         Self {
             states,
             set_points,
+            commands,
             shutdown: Shutdown::install().unwrap(),
             waitset: waitset().unwrap(),
             received: Vec::new(),
@@ -104,6 +109,38 @@ impl Controller {
 
     pub fn last(&self) -> JointState {
         *self.received.last().expect("a joint state")
+    }
+
+    /// Sends `command` to the joint driver (waiting for its server, within the patience)
+    /// and returns the answer.
+    pub fn command(&mut self, command: JointsCommand) -> JointsResponse {
+        let request = JointsRequest {
+            command: command as u32,
+            ..JointsRequest::default()
+        };
+        loop {
+            assert!(
+                self.started.elapsed() < self.patience,
+                "the joint driver does not answer {command:?}"
+            );
+            match self.commands.call(request, Duration::from_secs(5)) {
+                Ok(response) => return response,
+                Err(MessageError::NoServer { .. } | MessageError::NoAnswer { .. }) => {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                Err(error) => panic!("{command:?}: {error}"),
+            }
+        }
+    }
+
+    /// The operator's enable: accepted, then states until the drives are operational.
+    pub fn enable(&mut self) {
+        let response = self.command(JointsCommand::Enable);
+        assert_eq!(response.accepted, 1, "enable: {}", response.reason.as_str());
+        self.collect();
+        while self.received.last().map(|s| s.drives_mode) != Some(DrivesMode::Operational as u32) {
+            self.receive(Duration::from_secs(5));
+        }
     }
 
     /// Publishes set point `sequence` of `session` (0: none), `increment` on each of the
@@ -206,6 +243,12 @@ pub fn follow_hold_stop(controller: &mut Controller, stream: &Stream) -> StreamR
     let first = controller.received[0];
     assert_eq!(first.count, stream.joints as u32);
     assert_eq!(stream_state(&first), Some(JointStreamState::Waiting));
+    assert_eq!(
+        first.drives_mode,
+        DrivesMode::Standby as u32,
+        "enabled without the operator"
+    );
+    controller.enable();
 
     let mut sent = 0;
     while sent < stream.set_points {

@@ -16,8 +16,8 @@ use vservo_canopen::state::DriveState;
 use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::{Clock, ManualClock};
 use vservo_joints::config::JointsConfig;
-use vservo_joints::driver::{JointDriver, SetPoint, StreamState, Submitted};
-use vservo_joints::master::{BringUpError, Fault, FaultReason, Master, MasterMode};
+use vservo_joints::driver::{JointDriver, JointStates, SetPoint, StreamState, Submitted};
+use vservo_joints::master::{BringUpError, EnableError, Fault, FaultReason, Master, MasterMode};
 use vservo_math::robot::JointLag;
 use vservo_sim::amplifier::Injection;
 use vservo_sim::amplifier::cell::SimulatedJoints;
@@ -93,16 +93,63 @@ pub fn bring_up<T: CanTransport + Send + 'static>(
 ) -> (Cell<T>, JointDriver<T>) {
     let (cell, bus) = spawn_cell(config, open, |_| Injection::default());
     let master = Master::bring_up(cell.config.clone(), bus, Box::new(cell.clock.clone())).unwrap();
-    (cell, JointDriver::new(master))
+    let mut driver = JointDriver::new(master);
+    enable(&mut driver);
+    (cell, driver)
 }
 
-/// Bring-up of every drive of `config_name`: Operation Enabled at the initial positions.
+/// Cycles until `mode` (`Standby`: with every drive Switched On), asserting no fault on the
+/// way, at most `cycles`.
+pub fn cycle_until<T: CanTransport>(driver: &mut JointDriver<T>, mode: MasterMode, cycles: u32) {
+    let reached = |states: &JointStates| {
+        states.mode == mode
+            && (mode != MasterMode::Standby
+                || states.drive_state[..states.joints]
+                    .iter()
+                    .all(|state| *state == DriveState::SwitchedOn))
+    };
+    for _ in 0..cycles {
+        if reached(driver.states()) {
+            return;
+        }
+        let states = driver.cycle().unwrap();
+        assert_eq!(states.fault, None, "on the way to {mode:?}");
+    }
+    assert!(
+        reached(driver.states()),
+        "not {mode:?} after {cycles} cycles: {:?} {:?}",
+        driver.states().mode,
+        driver.states().drive_state
+    );
+}
+
+/// The operator's enable, as `vservoctl enable` asks it: standby to operational.
+pub fn enable<T: CanTransport>(driver: &mut JointDriver<T>) {
+    driver.enable().unwrap();
+    cycle_until(driver, MasterMode::Operational, 50);
+}
+
+/// Bring-up of every drive of `config_name`: Switched On, and nothing more until the
+/// operator's enable (a second of cycles later still standing by); enabled, Operation
+/// Enabled at the initial positions.
 pub fn brings_up_every_drive<T: CanTransport + Send + 'static>(
     config_name: &str,
     window_ms: u64,
     open: impl FnMut() -> T + 'static,
 ) {
-    let (cell, mut driver) = bring_up(config(config_name, window_ms), open);
+    let (cell, bus) = spawn_cell(config(config_name, window_ms), open, |_| {
+        Injection::default()
+    });
+    let master = Master::bring_up(cell.config.clone(), bus, Box::new(cell.clock.clone())).unwrap();
+    let mut driver = JointDriver::new(master);
+    for _ in 0..cell.config.cycles_for_ms(1000) {
+        let states = driver.cycle().unwrap();
+        assert_eq!((states.mode, states.fault), (MasterMode::Standby, None));
+    }
+    for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
+        assert_eq!(amp.status().state, DriveState::SwitchedOn, "joint {joint}");
+    }
+    enable(&mut driver);
     let states = *driver.cycle().unwrap();
     assert_eq!(states.joints, cell.config.joints.len());
     assert_eq!(states.mode, MasterMode::Operational);
@@ -432,20 +479,20 @@ pub fn answers_queued_while_the_master_stalled_count<T: CanTransport + Send + 's
     assert_eq!(states.fault, None);
 }
 
-/// Fault reset and re-enable, then a small move to prove the drives follow again.
+/// Fault reset (the drives back to standby, not enabled: the enable is refused until they
+/// are Switched On, and they stay there until it comes) and the operator's enable, then a
+/// small move to prove the drives follow again.
 fn recover<T: CanTransport>(driver: &mut JointDriver<T>, cell: &Cell<T>) {
-    driver.reset_faults();
-    let mut cycles = 0;
-    while driver.states().mode != MasterMode::Operational {
-        let states = driver.cycle().unwrap();
-        assert_eq!(states.fault, None, "re-enabling");
-        cycles += 1;
-        assert!(
-            cycles < 50,
-            "not re-enabled: {:?}",
-            driver.states().drive_state
-        );
+    assert!(
+        driver.enable().is_err(),
+        "enable refused with a latched fault"
+    );
+    assert!(driver.fault_reset());
+    cycle_until(driver, MasterMode::Standby, 50);
+    for _ in 0..10 {
+        assert_eq!(driver.cycle().unwrap().mode, MasterMode::Standby);
     }
+    enable(driver);
     let n = cell.config.joints.len();
     let start = driver.states().commanded;
     let mut goal = start;
@@ -525,9 +572,10 @@ pub fn bring_up_reports_refusals<T: CanTransport + Send + 'static>(
         refuse_state: (i == 2).then_some(DriveState::OperationEnabled),
         ..Injection::default()
     });
-    let result = Master::bring_up(config.clone(), bus, Box::new(cell.clock.clone()));
-    match result {
-        Err(BringUpError::Fault(Fault {
+    let mut master = Master::bring_up(config.clone(), bus, Box::new(cell.clock.clone()))
+        .expect("Switched On is reached");
+    match master.run_until_enabled() {
+        Err(EnableError::FaultWhileEnabling(Fault {
             joint: 2,
             reason:
                 FaultReason::TransitionTimeout {
@@ -536,7 +584,7 @@ pub fn bring_up_reports_refusals<T: CanTransport + Send + 'static>(
             cycle,
             ..
         })) => assert!(cycle <= transition_cycles + 3 + 2, "cycle {cycle}"),
-        other => panic!("unexpected bring-up result: {other:?}"),
+        other => panic!("unexpected enable result: {other:?}"),
     }
     drop(cell);
     let address = Address::new(0x6060, 0);
@@ -820,10 +868,9 @@ pub fn quick_stop_by_controlword<T: CanTransport + Send + 'static>(
         );
         assert_eq!(status.target, status.actual);
     }
-    driver.reset_faults();
-    for _ in 0..10 {
-        driver.cycle().unwrap();
-    }
+    driver.disable();
+    cycle_until(&mut driver, MasterMode::Standby, 50);
+    enable(&mut driver);
     let states = *driver.states();
     assert_eq!(states.mode, MasterMode::Operational);
     for joint in 0..states.joints {
@@ -1034,7 +1081,7 @@ pub fn bring_up_configures_real_drives<T: CanTransport + Send + 'static>(
     });
     let master = Master::bring_up(config.clone(), bus, Box::new(cell.clock.clone()))
         .expect("a drive without 0x6066 and one with a read-only 0x60C2:2 are brought up");
-    assert_eq!(master.mode(), MasterMode::Operational);
+    assert_eq!(master.mode(), MasterMode::Standby);
     for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
         let status = amp.status();
         let node = u32::from(config.joints[joint].node_id);
@@ -1100,4 +1147,133 @@ pub fn bring_up_configures_real_drives<T: CanTransport + Send + 'static>(
     };
     assert!(std::error::Error::source(&sdo).is_none());
     assert_eq!(sdo.to_string().matches("0x6066").count(), 1, "{sdo}");
+}
+
+/// No enable without the operator: a joint driver restarted while a drive is in Fault (its
+/// master gone, a new one on the bus) brings the drives up to Switched On and leaves the
+/// faulted one in Fault, latched and shown; `enable` is refused until `fault_reset`, which
+/// returns the drives to standby only; the next `enable` powers them — and nothing moved.
+pub fn a_restarted_driver_leaves_a_faulted_drive_disabled<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    mut open: impl FnMut() -> T + Clone + 'static,
+) {
+    let config = config(config_name, window_ms);
+    let faulted = 1;
+    let (cell, bus) = spawn_cell(config.clone(), open.clone(), |_| Injection::default());
+    let master = Master::bring_up(config.clone(), bus, Box::new(cell.clock.clone())).unwrap();
+    let mut driver = JointDriver::new(master);
+    enable(&mut driver);
+    cell.drives.amplifiers[faulted].inject(|i| i.trip_fault = true);
+    for _ in 0..10 {
+        if driver.cycle().unwrap().fault.is_some() {
+            break;
+        }
+    }
+    assert_eq!(driver.states().fault.map(|f| f.joint), Some(faulted));
+    // The process dies; systemd starts a new one.
+    drop(driver);
+    let before: Vec<i32> = cell
+        .drives
+        .amplifiers
+        .iter()
+        .map(|a| a.status().actual)
+        .collect();
+
+    let master = Master::bring_up(config.clone(), open(), Box::new(cell.clock.clone()))
+        .expect("a faulted drive does not fail the bring-up");
+    assert_eq!(master.mode(), MasterMode::Fault);
+    let mut driver = JointDriver::new(master);
+    let fault = driver.states().fault.expect("the drive's fault is latched");
+    assert_eq!(fault.joint, faulted);
+    assert!(
+        matches!(fault.reason, FaultReason::DriveFault { .. }),
+        "{fault:?}"
+    );
+    for _ in 0..cell.config.cycles_for_ms(500) {
+        assert_eq!(driver.cycle().unwrap().mode, MasterMode::Fault);
+    }
+    assert_eq!(
+        cell.drives.amplifiers[faulted].status().state,
+        DriveState::Fault,
+        "no fault reset by the restarted driver"
+    );
+    for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
+        assert_ne!(
+            amp.status().state,
+            DriveState::OperationEnabled,
+            "joint {joint}"
+        );
+    }
+    assert!(matches!(driver.enable(), Err(EnableError::Faulted(_))));
+
+    assert!(driver.fault_reset(), "the operator's fault reset");
+    cycle_until(&mut driver, MasterMode::Standby, 50);
+    for _ in 0..cell.config.cycles_for_ms(500) {
+        assert_eq!(driver.cycle().unwrap().mode, MasterMode::Standby);
+    }
+    for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
+        assert_eq!(amp.status().state, DriveState::SwitchedOn, "joint {joint}");
+    }
+    enable(&mut driver);
+    for _ in 0..10 {
+        let states = driver.cycle().unwrap();
+        assert_eq!((states.mode, states.fault), (MasterMode::Operational, None));
+    }
+    for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
+        let status = amp.status();
+        assert_eq!(status.state, DriveState::OperationEnabled, "joint {joint}");
+        assert!(
+            (status.actual - before[joint]).abs() <= 1,
+            "joint {joint} moved from {} to {}",
+            before[joint],
+            status.actual
+        );
+    }
+}
+
+/// The operator's disable: a controlled stop, then every drive back to Switched On; set
+/// points of the session that ran before are not followed after the next enable.
+pub fn disable_stops_and_returns_to_standby<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let (cell, mut driver) = bring_up(config(config_name, window_ms), open);
+    let before = driver.master().now_ns();
+    cell.clock.advance_ns(1_000_000);
+    let session_start_ns = driver.master().now_ns();
+    assert!(session_start_ns > before);
+    let set_point = |driver: &mut JointDriver<T>, sequence: u64| {
+        let mut increments = [0.0; MAX_JOINTS];
+        increments[0] = 0.2 * driver.master().config().cycle_s();
+        driver.submit(SetPoint {
+            sequence,
+            session: 7,
+            session_start_ns,
+            capture_time_ns: driver.now_ns(),
+            span_ns: 0,
+            increments,
+        })
+    };
+    for sequence in 1..=20 {
+        set_point(&mut driver, sequence);
+        driver.cycle().unwrap();
+    }
+    assert!(driver.states().velocity[0] > 0.0, "moving");
+    driver.disable();
+    cycle_until(&mut driver, MasterMode::Standby, 200);
+    for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
+        assert_eq!(amp.status().state, DriveState::SwitchedOn, "joint {joint}");
+    }
+    let held = driver.states().position[0];
+    enable(&mut driver);
+    for sequence in 21..=40 {
+        assert_eq!(set_point(&mut driver, sequence), Submitted::Ignored);
+        driver.cycle().unwrap();
+    }
+    assert!(
+        (driver.states().position[0] - held).abs() < 1e-6,
+        "the old session moved it"
+    );
 }

@@ -5,7 +5,9 @@ use nalgebra::Vector2;
 use vservo_math::features::ImagePoints;
 use vservo_math::pbvs::pose_error;
 use vservo_math::pose::isometry_from_pose_vector;
-use vservo_messages::{JointStreamState, PoseEstimate, TrackedFeatures, TrackingState};
+use vservo_messages::{
+    DrivesMode, JointStreamState, PoseEstimate, TrackedFeatures, TrackingState, drives_mode_name,
+};
 
 use super::Controller;
 use super::reason::{InputsProblem, JointsProblem, SessionProblem};
@@ -36,6 +38,9 @@ impl Controller {
     /// restarted meanwhile (it refuses sessions older than itself), or stopped — moves
     /// nothing: hold, so that the operator's next `start` opens a new session.
     pub(super) fn session_problem(&self) -> Option<SessionProblem> {
+        if let Some(mode) = self.drives_not_operational() {
+            return Some(SessionProblem::DrivesNotOperational { mode });
+        }
         let after_start = self
             .joints
             .sample_time_ns
@@ -54,6 +59,12 @@ impl Controller {
             }),
             _ => None,
         }
+    }
+
+    /// The joint driver's drives mode when it is not operational.
+    pub(super) fn drives_not_operational(&self) -> Option<&'static str> {
+        (self.joints.drives_mode != DrivesMode::Operational as u32)
+            .then(|| drives_mode_name(self.joints.drives_mode))
     }
 
     /// Whether the newest frame's inputs let the law run.

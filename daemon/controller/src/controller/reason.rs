@@ -26,6 +26,10 @@ pub enum JointsProblem {
 /// `start`): hold until the operator starts a new session.
 #[derive(Clone, Copy, Debug, PartialEq, Error)]
 pub enum SessionProblem {
+    /// The joint driver's drives are not operational (a fault latched, a disable): checked
+    /// every frame, not only a stale period after `start`.
+    #[error("drives {mode}: enable (after a fault-reset) and start again")]
+    DrivesNotOperational { mode: &'static str },
     #[error("the joint driver does not follow this session (restarted?): start again")]
     NotFollowed,
     #[error("the joint driver stopped the set-point stream: start again")]
@@ -117,6 +121,10 @@ pub enum Refusal {
     StillDecelerating,
     #[error(transparent)]
     Joints(#[from] JointsProblem),
+    /// `start` while the joint driver's drives are not operational: the operator enables
+    /// them (`vservoctl enable`) first — never the controller.
+    #[error("drives {mode}: vservoctl enable first")]
+    DrivesNotEnabled { mode: &'static str },
     #[error("no recent frame from the tracker")]
     NoRecentFrame,
     /// `start` without a valid pose or with fewer than `safety.min_features` features.

@@ -102,6 +102,9 @@ impl Controller {
         if let Some(problem) = self.joints_problem(now_ns) {
             return Err(problem.into());
         }
+        if let Some(mode) = self.drives_not_operational() {
+            return Err(Refusal::DrivesNotEnabled { mode });
+        }
         let frame_age = self
             .last_capture_ns
             .map_or(u64::MAX, |c| now_ns.saturating_sub(c));

@@ -12,8 +12,8 @@ use vservo_controller::{Controller, ControllerConfig};
 use vservo_math::pose::{isometry_from_pose_vector, pose_vector_from_isometry};
 use vservo_math::robot::{JointLag, JointVector};
 use vservo_messages::{
-    Feature, JointSetpoint, JointState, JointStreamState, OperatorCommand, OperatorRequest,
-    PoseEstimate, Stamp, TrackedFeatures, TrackingState,
+    DrivesMode, Feature, JointSetpoint, JointState, JointStreamState, OperatorCommand,
+    OperatorRequest, PoseEstimate, Stamp, TrackedFeatures, TrackingState,
 };
 
 /// The A465's start joints: camera 30 cm above the object, looking down.
@@ -147,6 +147,8 @@ impl Cell {
             count: self.config.arm.dof() as u32,
             // This cell's driver follows every set point it is given.
             stream_state: JointStreamState::Fresh as u32,
+            // Enabled by the operator.
+            drives_mode: DrivesMode::Operational as u32,
             positions,
             ..JointState::default()
         }
