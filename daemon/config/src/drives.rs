@@ -76,10 +76,19 @@ pub struct Timeouts {
     /// master or the drive) and still detects a silent drive within two cycles.
     #[serde(default = "default_missing_tpdo_cycles")]
     pub missing_tpdo_cycles: u32,
+    /// Consecutive cycles in which a frame could not be sent (a full transmit queue, a
+    /// controller that is down) before that is a fault. Each failed frame is dropped and
+    /// counted; the cycle never waits for room longer than its share of the period.
+    #[serde(default = "default_send_failure_cycles")]
+    pub send_failure_cycles: u32,
 }
 
 fn default_missing_tpdo_cycles() -> u32 {
     2
+}
+
+fn default_send_failure_cycles() -> u32 {
+    3
 }
 
 /// Heartbeat times: the master's own producer and what it writes to the drives.
@@ -379,6 +388,10 @@ impl JointsConfig {
         positive(
             "timeouts.missing_tpdo_cycles",
             u64::from(self.timeouts.missing_tpdo_cycles),
+        )?;
+        positive(
+            "timeouts.send_failure_cycles",
+            u64::from(self.timeouts.send_failure_cycles),
         )?;
         let hb = &self.heartbeat;
         positive("heartbeat.master_producer_ms", hb.master_producer_ms.into())?;

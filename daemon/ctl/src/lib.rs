@@ -25,13 +25,15 @@ pub use status::StatusReport;
 /// Exit codes (docs/running.md).
 pub mod exit {
     pub const SUCCESS: u8 = 0;
-    /// The controller could not be reached properly (time-out, message-layer error).
+    /// The controller or the joint driver could not be reached properly (time-out,
+    /// message-layer error).
     pub const COMMUNICATION: u8 = 1;
     /// Bad input: unknown command or option, malformed pose or features file. Nothing sent.
     pub const USAGE: u8 = 2;
-    /// No controller answers: vservo is not running in this namespace.
+    /// No controller (or, for the drives' commands, no joint driver) answers: vservo is not
+    /// running in this namespace.
     pub const NOT_RUNNING: u8 = 3;
-    /// The controller refused the command (the line says why).
+    /// The controller or the joint driver refused the command (the line says why).
     pub const REFUSED: u8 = 4;
     /// The caller may not operate this vservo (not a member of group `vservo`).
     pub const NOT_PERMITTED: u8 = 5;
@@ -43,7 +45,8 @@ pub mod exit {
     version,
     about = "Operate a running vservo: enable, start, stop, retarget, status, disable, fault-reset",
     after_help = "Exit codes: 0 done, 1 no answer / message error, 2 bad input (nothing sent), \
-                  3 vservo not running, 4 refused by the controller, 5 not permitted (group vservo)."
+                  3 vservo not running, 4 refused by the controller or the joint driver, \
+                  5 not permitted (group vservo)."
 )]
 struct Cli {
     /// iceoryx2 namespace of the vservo instance.

@@ -79,6 +79,12 @@ pub struct BusReport {
     pub errors: u64,
     pub missed_cycles: u64,
     pub bus_off: bool,
+    /// The CAN controller's error state (`error active`, `error warning`, `error passive`,
+    /// `bus off`).
+    pub error_state: &'static str,
+    pub error_frames: u64,
+    /// Cyclic frames dropped on a full transmit queue.
+    pub dropped_frames: u64,
 }
 
 /// The joint driver as the controller last saw it.
@@ -208,6 +214,9 @@ impl StatusReport {
                 errors: joints.bus.errors,
                 missed_cycles: joints.bus.missed_cycles,
                 bus_off: joints.bus.bus_off != 0,
+                error_state: vservo_messages::bus_error_state_name(joints.bus.error_state),
+                error_frames: joints.bus.error_frames,
+                dropped_frames: joints.bus.dropped_frames,
             },
             joints: (0..count)
                 .map(|i| DriveReport {
@@ -350,10 +359,13 @@ impl StatusReport {
         let bus = &drives.bus;
         let _ = writeln!(
             out,
-            "bus: {} sent, {} received, {} errors, {} missed cycles{}",
+            "bus: {}, {} sent, {} received, {} errors, {} error frames, {} dropped, {} missed cycles{}",
+            bus.error_state,
             bus.frames_sent,
             bus.frames_received,
             bus.errors,
+            bus.error_frames,
+            bus.dropped_frames,
             bus.missed_cycles,
             if bus.bus_off { ", BUS OFF" } else { "" }
         );

@@ -104,6 +104,9 @@ fn servoing_status() -> ControllerStatus {
     joints.fault_bits[2] = 0x0101; // generic + latched
     joints.bus.frames_sent = 7000;
     joints.bus.frames_received = 8000;
+    joints.bus.error_state = 2;
+    joints.bus.error_frames = 3;
+    joints.bus.dropped_frames = 2;
     ControllerStatus {
         state: ControllerState::Servoing as u32,
         law: LawCode::Hvs as u32,
@@ -219,7 +222,7 @@ fn status_renders_as_a_table_and_as_json() {
         "drives: operational; stream fresh, last applied frame 1234",
         "operation enabled",
         "fault                    0x0218      generic, latched by the joint driver",
-        "bus: 7000 sent, 8000 received, 0 errors, 0 missed cycles",
+        "bus: error passive, 7000 sent, 8000 received, 0 errors, 3 error frames, 2 dropped, 0 missed cycles",
     ] {
         assert!(table.contains(expected), "missing {expected:?} in\n{table}");
     }
@@ -246,6 +249,8 @@ fn status_renders_as_a_table_and_as_json() {
     assert_eq!(drives["mode"], "operational");
     assert_eq!(drives["stream"], "fresh");
     assert_eq!(drives["end_to_end_us"]["max"], 950.0);
+    assert_eq!(drives["bus"]["error_state"], "error passive");
+    assert_eq!(drives["bus"]["dropped_frames"], 2);
     assert_eq!(drives["joints"].as_array().unwrap().len(), 6);
     assert_eq!(drives["joints"][0]["state"], "operation enabled");
     assert_eq!(drives["joints"][0]["statusword"], "0x1237");

@@ -4,7 +4,7 @@
 
 use std::time::{Duration, Instant};
 
-use vservo_can::{CanError, CanFrame, CanTransport};
+use vservo_can::{BusError, CanError, CanFrame, CanTransport, ErrorState};
 
 use crate::MAX_JOINTS;
 use crate::clock::{Clock, CycleTimer};
@@ -70,6 +70,11 @@ pub enum FaultReason {
     FollowingError { commanded: f64, actual: f64 },
     /// No TPDO1 for this cycle's SYNC.
     MissingTpdo,
+    /// The CAN controller went bus-off (a SocketCAN error frame): the master is off the
+    /// bus. Carried by joint 0, node 0: it is every joint's.
+    BusOff,
+    /// Frames could not be sent in `timeouts.send_failure_cycles` consecutive cycles.
+    SendFailed,
     /// A state-machine transition did not happen within its time-out.
     TransitionTimeout { state: DriveState },
     /// The drive left Operation Enabled by itself.
@@ -147,6 +152,11 @@ pub struct BusStats {
     pub warnings: u64,
     /// Cycle deadlines skipped because a cycle ran late.
     pub overruns: u64,
+    /// Cyclic frames that could not be sent (dropped, counted in `send_errors` too).
+    pub dropped_frames: u64,
+    /// Error frames from the CAN controller, and the error state they last reported.
+    pub error_frames: u64,
+    pub error_state: ErrorState,
     /// How long every drive took to answer a SYNC, over the complete cycles.
     pub answers: AnswerTimes,
 }
@@ -365,6 +375,12 @@ struct Drive {
     state_since_cycle: u64,
 }
 
+/// How long one frame may wait for room in a full transmit queue: the cycle's frames (an
+/// RPDO per joint, SYNC, the heartbeat) together never wait longer than one period.
+pub fn send_timeout(cycle_ns: u64) -> Duration {
+    Duration::from_nanos(cycle_ns / (MAX_JOINTS as u64 + 2))
+}
+
 /// The master of one bus.
 pub struct Master<T: CanTransport> {
     bus: T,
@@ -380,6 +396,11 @@ pub struct Master<T: CanTransport> {
     next_heartbeat_ns: u64,
     /// Until every node was started: heartbeats may still tell of pre-operational.
     bringing_up: bool,
+    /// A frame of this cycle could not be sent; consecutive such cycles.
+    send_failed: bool,
+    send_failure_cycles: u32,
+    /// This cycle's SYNC went out (the TPDOs are expected).
+    sync_sent: bool,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -423,6 +444,9 @@ impl<T: CanTransport> Master<T> {
             cycle: 0,
             next_heartbeat_ns: now,
             bringing_up: true,
+            send_failed: false,
+            send_failure_cycles: 0,
+            sync_sent: false,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -852,8 +876,36 @@ impl<T: CanTransport> Master<T> {
         Ok(())
     }
 
-    /// Handles a frame outside the TPDO collection: heartbeats, emergencies, late TPDOs.
+    /// A cyclic frame: a failure (a full transmit queue, a controller down) drops it and is
+    /// counted, the cycle goes on; consecutive failing cycles fault (see `supervise`).
+    fn send_cyclic(&mut self, frame: &CanFrame) -> bool {
+        let sent = self.send(frame).is_ok();
+        if !sent {
+            self.stats.dropped_frames += 1;
+            self.send_failed = true;
+        }
+        sent
+    }
+
+    /// An error frame from the CAN controller: counted, and the error state it reports
+    /// kept (bus-off faults in `supervise`).
+    fn observe_bus_error(&mut self, error: &BusError) {
+        self.stats.error_frames += 1;
+        if let Some(state) = error.error_state()
+            && state != self.stats.error_state
+        {
+            tracing::warn!(from = ?self.stats.error_state, to = ?state, "CAN controller error state");
+            self.stats.error_state = state;
+        }
+    }
+
+    /// Handles a frame outside the TPDO collection: heartbeats, emergencies, late TPDOs,
+    /// error frames.
     fn observe(&mut self, frame: &CanFrame, collecting: bool) {
+        if let CanFrame::Error(error) = frame {
+            self.observe_bus_error(error);
+            return;
+        }
         let now = self.clock.now_ns();
         if let Some((node, state)) = nmt::decode_heartbeat(frame) {
             if let Some(joint) = self.joint_of(node) {
@@ -933,11 +985,12 @@ impl<T: CanTransport> Master<T> {
             self.stats.frames_received += 1;
             self.observe(&frame, false);
         }
+        self.send_failed = false;
         let now = self.clock.now_ns();
         if now >= self.next_heartbeat_ns {
             let beat =
                 nmt::heartbeat_frame(self.config.heartbeat.master_node_id, NmtState::Operational);
-            self.send(&beat)?;
+            self.send_cyclic(&beat);
             self.next_heartbeat_ns =
                 now + u64::from(self.config.heartbeat.master_producer_ms) * 1_000_000;
         }
@@ -949,10 +1002,11 @@ impl<T: CanTransport> Master<T> {
                 target: self.config.joints[joint].to_counts(drive.motion.position),
             };
             let frame = rpdo.frame(drive.node);
-            self.send(&frame)?;
+            self.send_cyclic(&frame);
         }
         let write_ns = self.clock.now_ns();
-        self.send(&pdo::sync_frame())?;
+        // Without a SYNC no drive answers: nothing to wait for, and no TPDO is missing.
+        self.sync_sent = self.send_cyclic(&pdo::sync_frame());
         self.collect()?;
         let new_fault = self.supervise();
         if self.mode == MasterMode::Enabling && self.all_in(DriveState::OperationEnabled) {
@@ -1029,7 +1083,11 @@ impl<T: CanTransport> Master<T> {
         for drive in self.active_drives_mut() {
             drive.tpdo_seen = false;
         }
-        let window = Duration::from_millis(self.config.timeouts.tpdo_window_ms);
+        let window = if self.sync_sent {
+            Duration::from_millis(self.config.timeouts.tpdo_window_ms)
+        } else {
+            Duration::ZERO
+        };
         let start = Instant::now();
         let deadline = start + window;
         let mut read_after_window = 0;
@@ -1058,7 +1116,7 @@ impl<T: CanTransport> Master<T> {
             .fold(0u32, |mask, (joint, _)| mask | 1 << joint);
         if missing == 0 {
             self.stats.answers.record(collected_for);
-        } else {
+        } else if self.sync_sent {
             // Rare by design; the line (which formats, so allocates) is its only cost.
             tracing::warn!(
                 cycle = self.cycle,
@@ -1080,12 +1138,34 @@ impl<T: CanTransport> Master<T> {
             .cycles_for_ms(self.config.timeouts.transition_ms);
         let mut found = None;
         let mut incomplete = false;
+        self.send_failure_cycles = if self.send_failed {
+            self.send_failure_cycles + 1
+        } else {
+            0
+        };
+        let bus_reason = if self.stats.error_state == ErrorState::BusOff {
+            Some(FaultReason::BusOff)
+        } else if self.send_failure_cycles >= self.config.timeouts.send_failure_cycles {
+            Some(FaultReason::SendFailed)
+        } else {
+            None
+        };
+        if let Some(reason) = bus_reason
+            && self.fault.is_none()
+        {
+            found = Some(Fault {
+                joint: 0,
+                node: 0,
+                cycle: self.cycle,
+                reason,
+            });
+        }
         for joint in 0..self.joints {
             let drive = &mut self.drives[joint];
             let cfg = &self.config.joints[joint];
             if drive.tpdo_seen {
                 drive.missing_tpdo_cycles = 0;
-            } else {
+            } else if self.sync_sent {
                 self.stats.missing_tpdos += 1;
                 incomplete = true;
                 drive.missing_tpdo_cycles += 1;

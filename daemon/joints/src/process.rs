@@ -9,7 +9,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use vservo_can::{CanError, CanTransport, open_transport};
+use vservo_can::{CanError, CanTransport, ErrorState, open_transport};
 use vservo_messages::latency::LatencyWindow;
 use vservo_messages::{
     BusStatistics, CommandServer, DrivesMode, FAULT_LATCHED, Inlet, JointSetpoint, JointState,
@@ -23,7 +23,7 @@ use crate::MAX_JOINTS;
 use crate::clock::MonotonicClock;
 use crate::config::JointsConfig;
 use crate::driver::{JointDriver, JointStates, SetPoint, StreamState, Submitted};
-use crate::master::{BringUpError, Master, MasterMode};
+use crate::master::{BringUpError, FaultReason, Master, MasterMode};
 pub use crate::process_config::ProcessConfig;
 
 /// Why the process cannot run.
@@ -173,8 +173,17 @@ fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow
             errors: states.bus.send_errors + states.bus.emergencies,
             missed_cycles: states.bus.overruns + states.bus.incomplete_cycles,
             overruns: states.bus.overruns,
-            bus_off: 0,
+            bus_off: u32::from(states.bus.error_state == ErrorState::BusOff),
             warnings: states.bus.warnings.min(u64::from(u32::MAX)) as u32,
+            dropped_frames: states.bus.dropped_frames,
+            error_frames: states.bus.error_frames,
+            error_state: match states.bus.error_state {
+                ErrorState::Active => 0,
+                ErrorState::Warning => 1,
+                ErrorState::Passive => 2,
+                ErrorState::BusOff => 3,
+            },
+            reserved: 0,
         },
         end_to_end: latency.statistics(),
         ..JointState::default()
@@ -189,10 +198,14 @@ fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow
         message.positions[joint] = states.position[joint];
         message.statuswords[joint] = states.statusword[joint];
     }
-    if let Some(fault) = states.fault
-        && fault.joint < MAX_JOINTS
-    {
-        message.fault_bits[fault.joint] |= FAULT_LATCHED;
+    if let Some(fault) = states.fault {
+        // A bus fault is every joint's.
+        let bus = matches!(fault.reason, FaultReason::BusOff | FaultReason::SendFailed);
+        for joint in 0..states.joints.min(MAX_JOINTS) {
+            if bus || joint == fault.joint {
+                message.fault_bits[joint] |= FAULT_LATCHED;
+            }
+        }
     }
     message
 }
@@ -395,10 +408,12 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
     let set_points = services.joint_setpoints()?.inlet()?;
     let states_out = services.joint_states()?.outlet()?;
     let commands = services.joints_commands()?.server()?;
-    let bus = open_transport(&config.interface).map_err(|error| ProcessError::Open {
+    let mut bus = open_transport(&config.interface).map_err(|error| ProcessError::Open {
         interface: config.interface.clone(),
         error,
     })?;
+    // A full transmit queue costs at most one period per cycle: the frame is dropped.
+    bus.set_send_timeout(crate::master::send_timeout(config.joints.cycle_ns()));
     // On the thread that runs the cycle, before bring-up so it is real-time as well.
     apply_realtime(&config.realtime);
     let master = Master::bring_up(config.joints.clone(), bus, Box::new(MonotonicClock)).map_err(

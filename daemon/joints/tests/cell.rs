@@ -113,3 +113,13 @@ fn a_restarted_driver_leaves_a_faulted_drive_disabled() {
 fn disable_stops_and_returns_to_standby() {
     scenarios::disable_stops_and_returns_to_standby("crs-a255.toml", WINDOW_MS, bus());
 }
+
+#[test]
+fn bus_errors_are_seen_and_bus_off_faults() {
+    scenarios::bus_errors_are_seen_and_bus_off_faults("crs-a255.toml", WINDOW_MS, bus());
+}
+
+#[test]
+fn a_full_transmit_queue_drops_frames_then_faults() {
+    scenarios::a_full_transmit_queue_drops_frames_then_faults("crs-a255.toml", WINDOW_MS, bus());
+}

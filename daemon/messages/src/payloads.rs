@@ -237,6 +237,25 @@ pub struct BusStatistics {
     pub bus_off: u32,
     /// Times a drive raised its statusword warning bit (counted, not a fault).
     pub warnings: u32,
+    /// Cyclic frames dropped because they could not be sent (a full transmit queue).
+    pub dropped_frames: u64,
+    /// Error frames the CAN controller reported.
+    pub error_frames: u64,
+    /// The CAN controller's error state: 0 error-active, 1 error-warning, 2 error-passive,
+    /// 3 bus-off.
+    pub error_state: u32,
+    pub reserved: u32,
+}
+
+/// The name of a [`BusStatistics::error_state`] code.
+pub fn bus_error_state_name(code: u32) -> &'static str {
+    match code {
+        0 => "error active",
+        1 => "error warning",
+        2 => "error passive",
+        3 => "bus off",
+        _ => "unknown",
+    }
 }
 
 /// Latency distribution of one stage over a sliding window (ns).

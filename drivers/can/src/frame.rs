@@ -95,6 +95,20 @@ impl ErrorClass {
     }
 }
 
+/// The CAN controller's fault-confinement state (ISO 11898-1), as error frames report it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum ErrorState {
+    /// Error counters below 96: normal operation.
+    #[default]
+    Active,
+    /// A counter reached the warning level (96).
+    Warning,
+    /// A counter passed 127: the controller no longer sends active error flags.
+    Passive,
+    /// The transmit counter passed 255: the controller takes no part in the bus.
+    BusOff,
+}
+
 /// A decoded error frame: which classes the controller reported, plus the detail bytes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct BusError {
@@ -132,6 +146,37 @@ impl BusError {
     /// The reported classes, without allocating.
     pub fn classes(&self) -> impl Iterator<Item = ErrorClass> + '_ {
         ErrorClass::ALL.into_iter().filter(|class| self.has(*class))
+    }
+
+    /// What the frame says of the controller's error state, if anything: bus-off, a
+    /// restart (back to active), or the controller problem byte (`data[1]` of
+    /// `CAN_ERR_CRTL`: passive, warning, or back to active).
+    pub fn error_state(&self) -> Option<ErrorState> {
+        // linux/can/error.h, CAN_ERR_CRTL_*.
+        const RX_WARNING: u8 = 0x04;
+        const TX_WARNING: u8 = 0x08;
+        const RX_PASSIVE: u8 = 0x10;
+        const TX_PASSIVE: u8 = 0x20;
+        const ACTIVE: u8 = 0x40;
+        if self.has(ErrorClass::BusOff) {
+            return Some(ErrorState::BusOff);
+        }
+        if self.has(ErrorClass::Restarted) {
+            return Some(ErrorState::Active);
+        }
+        if !self.has(ErrorClass::Controller) {
+            return None;
+        }
+        let problem = self.detail[1];
+        if problem & (RX_PASSIVE | TX_PASSIVE) != 0 {
+            Some(ErrorState::Passive)
+        } else if problem & (RX_WARNING | TX_WARNING) != 0 {
+            Some(ErrorState::Warning)
+        } else if problem & ACTIVE != 0 {
+            Some(ErrorState::Active)
+        } else {
+            None
+        }
     }
 
     /// The eight detail bytes (controller state, protocol violation, counters...).
@@ -223,6 +268,31 @@ impl CanFrame {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn error_frames_report_the_controller_error_state() {
+        let controller = |problem: u8| {
+            BusError::new(&[ErrorClass::Controller], [0, problem, 0, 0, 0, 0, 0, 0]).error_state()
+        };
+        assert_eq!(controller(0x04), Some(ErrorState::Warning));
+        assert_eq!(controller(0x08), Some(ErrorState::Warning));
+        assert_eq!(controller(0x10), Some(ErrorState::Passive));
+        assert_eq!(
+            controller(0x28),
+            Some(ErrorState::Passive),
+            "passive outranks warning"
+        );
+        assert_eq!(controller(0x40), Some(ErrorState::Active));
+        assert_eq!(
+            controller(0x01),
+            None,
+            "an overflow says nothing of the state"
+        );
+        let only = |class| BusError::new(&[class], [0; 8]).error_state();
+        assert_eq!(only(ErrorClass::BusOff), Some(ErrorState::BusOff));
+        assert_eq!(only(ErrorClass::Restarted), Some(ErrorState::Active));
+        assert_eq!(only(ErrorClass::NoAck), None);
+    }
+
     use super::*;
 
     #[test]

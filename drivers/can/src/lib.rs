@@ -15,7 +15,7 @@ mod socketcan_transport;
 mod transport;
 mod user_bus;
 
-pub use frame::{BusError, CanFrame, CanId, ErrorClass, MAX_DLC};
+pub use frame::{BusError, CanFrame, CanId, ErrorClass, ErrorState, MAX_DLC};
 pub use shm_bus::{
     MAX_MEMBERS, RING_SLOTS, SHM_DIRECTORY, STALLED_SLOT_GRACE, ShmBusMember, bus_path,
 };

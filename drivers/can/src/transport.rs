@@ -43,6 +43,16 @@ pub fn open_transport(interface: &str) -> Result<Transport, CanError> {
     }
 }
 
+impl Transport {
+    /// How long a send may wait for room in a full transmit queue (SocketCAN; the user-space
+    /// bus never waits).
+    pub fn set_send_timeout(&mut self, timeout: Duration) {
+        if let Self::SocketCan(transport) = self {
+            transport.set_send_timeout(timeout);
+        }
+    }
+}
+
 impl CanTransport for Transport {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
         match self {

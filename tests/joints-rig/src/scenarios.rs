@@ -482,7 +482,7 @@ pub fn answers_queued_while_the_master_stalled_count<T: CanTransport + Send + 's
 /// Fault reset (the drives back to standby, not enabled: the enable is refused until they
 /// are Switched On, and they stay there until it comes) and the operator's enable, then a
 /// small move to prove the drives follow again.
-fn recover<T: CanTransport>(driver: &mut JointDriver<T>, cell: &Cell<T>) {
+fn recover<T: CanTransport, C: CanTransport>(driver: &mut JointDriver<T>, cell: &Cell<C>) {
     assert!(
         driver.enable().is_err(),
         "enable refused with a latched fault"
@@ -1276,4 +1276,120 @@ pub fn disable_stops_and_returns_to_standby<T: CanTransport + Send + 'static>(
         (driver.states().position[0] - held).abs() < 1e-6,
         "the old session moved it"
     );
+}
+
+/// Error frames from the CAN controller (as SocketCAN reports them, sent here by another
+/// bus member): warning and passive are counted and shown, not faults; bus-off faults at
+/// once, as every joint's; after the controller's restart a fault reset and an enable bring
+/// the drives back.
+pub fn bus_errors_are_seen_and_bus_off_faults<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    mut open: impl FnMut() -> T + Clone + 'static,
+) {
+    use vservo_can::{BusError, ErrorClass, ErrorState};
+    let (cell, mut driver) = bring_up(config(config_name, window_ms), open.clone());
+    let mut controller = open();
+    let controller_problem = |problem: u8| {
+        CanFrame::Error(BusError::new(
+            &[ErrorClass::Controller],
+            [0, problem, 0, 0, 0, 0, 0, 0],
+        ))
+    };
+    for (frame, state) in [
+        (controller_problem(0x08), ErrorState::Warning),
+        (controller_problem(0x20), ErrorState::Passive),
+        (controller_problem(0x40), ErrorState::Active),
+    ] {
+        controller.send(&frame).unwrap();
+        let states = driver.cycle().unwrap();
+        assert_eq!(states.bus.error_state, state);
+        assert_eq!((states.mode, states.fault), (MasterMode::Operational, None));
+    }
+    controller
+        .send(&CanFrame::Error(BusError::new(
+            &[ErrorClass::BusOff],
+            [0; 8],
+        )))
+        .unwrap();
+    let states = *driver.cycle().unwrap();
+    assert_eq!(states.bus.error_state, ErrorState::BusOff);
+    assert_eq!(states.bus.error_frames, 4);
+    let fault = states.fault.expect("bus-off faults");
+    assert_eq!((fault.reason, fault.node), (FaultReason::BusOff, 0));
+    assert_eq!(states.mode, MasterMode::Fault);
+    // Restarted (the kernel's restart-ms, or `ip link set ... type can restart`).
+    controller
+        .send(&CanFrame::Error(BusError::new(
+            &[ErrorClass::Restarted],
+            [0; 8],
+        )))
+        .unwrap();
+    driver.cycle().unwrap();
+    assert_eq!(driver.states().bus.error_state, ErrorState::Active);
+    recover(&mut driver, &cell);
+}
+
+/// A transport whose sends fail while `failing` is set, as a full transmit queue does.
+pub struct FailingSends<T> {
+    pub inner: T,
+    pub failing: Arc<AtomicBool>,
+}
+
+impl<T: CanTransport> CanTransport for FailingSends<T> {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), CanError> {
+        if self.failing.load(Ordering::SeqCst) {
+            return Err(CanError::Send(std::io::Error::from_raw_os_error(
+                libc::ENOBUFS,
+            )));
+        }
+        self.inner.send(frame)
+    }
+
+    fn receive(&mut self, timeout: Duration) -> Result<Option<CanFrame>, CanError> {
+        self.inner.receive(timeout)
+    }
+}
+
+/// A full transmit queue: the cycle's frames are dropped and counted, the cycle goes on;
+/// `timeouts.send_failure_cycles` such cycles in a row fault.
+pub fn a_full_transmit_queue_drops_frames_then_faults<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let config = config(config_name, window_ms);
+    let limit = config.timeouts.send_failure_cycles;
+    let (cell, bus) = spawn_cell(config, open, |_| Injection::default());
+    let failing = Arc::new(AtomicBool::new(false));
+    let bus = FailingSends {
+        inner: bus,
+        failing: failing.clone(),
+    };
+    let master = Master::bring_up(cell.config.clone(), bus, Box::new(cell.clock.clone())).unwrap();
+    let mut driver = JointDriver::new(master);
+    enable(&mut driver);
+    let per_cycle = cell.config.joints.len() as u64 + 1;
+    failing.store(true, Ordering::SeqCst);
+    for cycle in 1..limit {
+        let states = driver.cycle().unwrap();
+        assert_eq!(states.fault, None, "cycle {cycle} of {limit}");
+        assert!(states.bus.dropped_frames >= u64::from(cycle) * per_cycle);
+    }
+    failing.store(false, Ordering::SeqCst);
+    let states = driver.cycle().unwrap();
+    assert_eq!(states.fault, None, "a sent cycle starts the count afresh");
+    failing.store(true, Ordering::SeqCst);
+    let mut cycles = 0;
+    let fault = loop {
+        cycles += 1;
+        if let Some(fault) = driver.cycle().unwrap().fault {
+            break fault;
+        }
+        assert!(cycles <= limit, "no fault after {cycles} failing cycles");
+    };
+    assert_eq!(cycles, limit);
+    assert_eq!(fault.reason, FaultReason::SendFailed);
+    failing.store(false, Ordering::SeqCst);
+    recover(&mut driver, &cell);
 }

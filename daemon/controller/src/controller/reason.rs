@@ -122,9 +122,13 @@ pub enum Refusal {
     #[error(transparent)]
     Joints(#[from] JointsProblem),
     /// `start` while the joint driver's drives are not operational: the operator enables
-    /// them (`vservoctl enable`) first — never the controller.
-    #[error("drives {mode}: vservoctl enable first")]
-    DrivesNotEnabled { mode: &'static str },
+    /// them (`vservoctl enable`, after a `fault-reset` when a fault is latched) first —
+    /// never the controller.
+    #[error("drives {mode}: {action}")]
+    DrivesNotEnabled {
+        mode: &'static str,
+        action: &'static str,
+    },
     #[error("no recent frame from the tracker")]
     NoRecentFrame,
     /// `start` without a valid pose or with fewer than `safety.min_features` features.

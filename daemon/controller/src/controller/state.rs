@@ -6,7 +6,8 @@
 use vservo_math::robot::{JointVector, base_screw_to_end_effector, end_effector_screw_to_camera};
 use vservo_math::servo::{Estimate, LawKind, ServoTask};
 use vservo_messages::{
-    CameraVelocity, ControllerState, JointSetpoint, PoseEstimate, Stamp, TrackedFeatures,
+    CameraVelocity, ControllerState, DrivesMode, JointSetpoint, PoseEstimate, Stamp,
+    TrackedFeatures,
 };
 
 use super::reason::{Reason, Refusal};
@@ -103,7 +104,12 @@ impl Controller {
             return Err(problem.into());
         }
         if let Some(mode) = self.drives_not_operational() {
-            return Err(Refusal::DrivesNotEnabled { mode });
+            let action = if self.joints.drives_mode == DrivesMode::Fault as u32 {
+                "vservoctl fault-reset, then enable"
+            } else {
+                "vservoctl enable first"
+            };
+            return Err(Refusal::DrivesNotEnabled { mode, action });
         }
         let frame_age = self
             .last_capture_ns
