@@ -93,6 +93,8 @@ pub struct DrivesReport {
     /// What the joint driver does with the drives (`switched on, not enabled`,
     /// `operational`, `fault latched`, ...).
     pub mode: String,
+    /// The fault the joint driver latched, in words (null without one).
+    pub fault: Option<String>,
     /// How the joint driver treats the set-point stream (`waiting`, `fresh`, ...).
     pub stream: String,
     /// Frame sequence of the last set point written to the bus.
@@ -205,6 +207,9 @@ impl StatusReport {
         let count = (joints.count as usize).min(MAX_JOINTS);
         let drives = DrivesReport {
             mode: vservo_messages::drives_mode_name(joints.drives_mode).to_owned(),
+            fault: Some(joints.fault.as_str())
+                .filter(|text| !text.is_empty())
+                .map(str::to_owned),
             stream: stream_name(joints),
             applied_sequence: joints.applied.sequence,
             end_to_end_us: StageLatency::from(&joints.end_to_end),
@@ -336,6 +341,9 @@ impl StatusReport {
             "\ndrives: {}; stream {}, last applied frame {}",
             drives.mode, drives.stream, drives.applied_sequence
         );
+        if let Some(fault) = &drives.fault {
+            let _ = writeln!(out, "drive fault: {fault}");
+        }
         let _ = writeln!(
             out,
             "{:<6} {:>12} {:<24} {:<11} faults",

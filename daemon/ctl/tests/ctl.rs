@@ -105,6 +105,7 @@ fn servoing_status() -> ControllerStatus {
     joints.bus.frames_sent = 7000;
     joints.bus.frames_received = 8000;
     joints.bus.error_state = 2;
+    joints.fault = Text::new("joint 3 (node 3): drive fault (statusword 0x0218) (cycle 40)");
     joints.bus.error_frames = 3;
     joints.bus.dropped_frames = 2;
     ControllerStatus {
@@ -220,6 +221,7 @@ fn status_renders_as_a_table_and_as_json() {
         "tracker              600      300.0      420.0      600.0",
         "can-write            600      450.0      800.0      950.0",
         "drives: operational; stream fresh, last applied frame 1234",
+        "drive fault: joint 3 (node 3): drive fault (statusword 0x0218) (cycle 40)",
         "operation enabled",
         "fault                    0x0218      generic, latched by the joint driver",
         "bus: error passive, 7000 sent, 8000 received, 0 errors, 3 error frames, 2 dropped, 0 missed cycles",

@@ -10,7 +10,7 @@ use crate::MAX_JOINTS;
 use crate::clock::{Clock, CycleTimer};
 use crate::config::{JointConfig, JointsConfig};
 use crate::motion::{Motion, MotionLimits};
-use vservo_canopen::cob;
+use vservo_canopen::cob::{self, Cob};
 use vservo_canopen::nmt::{self, NmtCommand, NmtState};
 use vservo_canopen::pdo::{self, Emergency, Rpdo1, Tpdo1};
 use vservo_canopen::sdo::{self, AbortCode, Address, Request, Response, SdoError, Value};
@@ -75,6 +75,10 @@ pub enum FaultReason {
     BusOff,
     /// Frames could not be sent in `timeouts.send_failure_cycles` consecutive cycles.
     SendFailed,
+    /// Another master is on the bus: a frame only a master sends (NMT, SYNC, an RPDO to one
+    /// of our drives, a heartbeat as our node id) came from someone else (a socket never
+    /// receives its own frames). Two masters would drive the same axes.
+    ForeignMaster { cob_id: u16 },
     /// A state-machine transition did not happen within its time-out.
     TransitionTimeout { state: DriveState },
     /// The drive left Operation Enabled by itself.
@@ -88,6 +92,81 @@ pub struct Fault {
     pub node: u8,
     pub cycle: u64,
     pub reason: FaultReason,
+}
+
+impl FaultReason {
+    /// Whether the fault is the bus's (every joint's), not one drive's.
+    pub fn is_bus(&self) -> bool {
+        matches!(
+            self,
+            Self::BusOff | Self::SendFailed | Self::ForeignMaster { .. }
+        )
+    }
+}
+
+/// For the operator: `vservoctl status`, the journal.
+impl std::fmt::Display for FaultReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Self::HeartbeatLost => write!(f, "no heartbeat"),
+            Self::NotOperational(state) => write!(f, "its heartbeat reports {state:?}"),
+            Self::Emergency(emcy) => {
+                write!(
+                    f,
+                    "EMCY {:#06x} {}, error register {:#04x}",
+                    emcy.code,
+                    emcy.description(),
+                    emcy.register
+                )?;
+                let mut separator = " (";
+                for name in pdo::error_register_names(emcy.register) {
+                    write!(f, "{separator}{name}")?;
+                    separator = ", ";
+                }
+                if separator == ", " {
+                    write!(f, ")")?;
+                }
+                Ok(())
+            }
+            Self::DriveFault { statusword } => {
+                write!(f, "drive fault (statusword {statusword:#06x})")
+            }
+            Self::DriveFollowingError { statusword } => {
+                write!(f, "drive following error (statusword {statusword:#06x})")
+            }
+            Self::FollowingError { commanded, actual } => write!(
+                f,
+                "following error: commanded {commanded:.4}, actual {actual:.4}"
+            ),
+            Self::MissingTpdo => write!(f, "no TPDO for its SYNC"),
+            Self::TransitionTimeout { state } => write!(f, "stuck in {state:?}"),
+            Self::LeftOperationEnabled { state } => {
+                write!(f, "left Operation Enabled for {state:?}")
+            }
+            Self::BusOff => write!(f, "CAN controller bus-off"),
+            Self::SendFailed => write!(f, "frames could not be sent (transmit queue full?)"),
+            Self::ForeignMaster { cob_id } => {
+                write!(f, "another master on the bus (COB-ID {cob_id:#05x})")
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Fault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.reason.is_bus() {
+            write!(f, "bus: {} (cycle {})", self.reason, self.cycle)
+        } else {
+            write!(
+                f,
+                "joint {} (node {}): {} (cycle {})",
+                self.joint + 1,
+                self.node,
+                self.reason,
+                self.cycle
+            )
+        }
+    }
 }
 
 fn hex_or_any(value: Option<u32>) -> String {
@@ -339,7 +418,7 @@ pub enum BringUpError {
 /// Why [`Master::enable`] was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum EnableError {
-    #[error("a fault is latched ({0:?}): fault-reset first")]
+    #[error("a fault is latched ({0}): fault-reset first")]
     Faulted(Fault),
     #[error("joint {joint} (node {node}) is {state:?}, not Switched On yet")]
     NotSwitchedOn {
@@ -350,7 +429,7 @@ pub enum EnableError {
     #[error("the drives are being reset or disabled")]
     Busy,
     /// While walking to Operation Enabled ([`Master::run_until_enabled`]).
-    #[error("fault while enabling: {0:?}")]
+    #[error("fault while enabling: {0}")]
     FaultWhileEnabling(Fault),
     #[error(transparent)]
     Bus(#[from] CanError),
@@ -401,6 +480,8 @@ pub struct Master<T: CanTransport> {
     send_failure_cycles: u32,
     /// This cycle's SYNC went out (the TPDOs are expected).
     sync_sent: bool,
+    /// The COB-ID of the first frame another master sent, until a fault reset.
+    foreign_master: Option<u16>,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -447,6 +528,7 @@ impl<T: CanTransport> Master<T> {
             send_failed: false,
             send_failure_cycles: 0,
             sync_sent: false,
+            foreign_master: None,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -899,11 +981,32 @@ impl<T: CanTransport> Master<T> {
         }
     }
 
+    /// The COB-ID of `frame` if only a master sends it: then it is another master's.
+    fn master_only(&self, frame: &CanFrame) -> Option<u16> {
+        let ours = match Cob::of(frame) {
+            Cob::Nmt | Cob::Sync => true,
+            Cob::Rpdo1(node) => self.joint_of(node).is_some(),
+            Cob::Heartbeat(node) => node == self.config.heartbeat.master_node_id,
+            _ => false,
+        };
+        ours.then(|| frame.id().map_or(0, |id| id.raw() as u16))
+    }
+
     /// Handles a frame outside the TPDO collection: heartbeats, emergencies, late TPDOs,
-    /// error frames.
+    /// error frames, another master's frames.
     fn observe(&mut self, frame: &CanFrame, collecting: bool) {
         if let CanFrame::Error(error) = frame {
             self.observe_bus_error(error);
+            return;
+        }
+        if let Some(cob_id) = self.master_only(frame) {
+            if self.foreign_master.is_none() {
+                tracing::error!(
+                    cob_id = format_args!("{cob_id:#05x}"),
+                    "a frame only a master sends, from someone else: another master on the bus"
+                );
+                self.foreign_master = Some(cob_id);
+            }
             return;
         }
         let now = self.clock.now_ns();
@@ -1145,6 +1248,8 @@ impl<T: CanTransport> Master<T> {
         };
         let bus_reason = if self.stats.error_state == ErrorState::BusOff {
             Some(FaultReason::BusOff)
+        } else if let Some(cob_id) = self.foreign_master {
+            Some(FaultReason::ForeignMaster { cob_id })
         } else if self.send_failure_cycles >= self.config.timeouts.send_failure_cycles {
             Some(FaultReason::SendFailed)
         } else {
@@ -1316,6 +1421,7 @@ impl<T: CanTransport> Master<T> {
         }
         tracing::info!(fault = ?self.fault, "operator fault reset");
         self.fault = None;
+        self.foreign_master = None;
         self.enter(MasterMode::Resetting);
         true
     }
@@ -1402,6 +1508,34 @@ impl<T: CanTransport> Master<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn faults_read_as_the_operator_needs_them() {
+        let emergency = Fault {
+            joint: 1,
+            node: 2,
+            cycle: 7,
+            reason: FaultReason::Emergency(Emergency {
+                code: 0x2310,
+                register: 0x03,
+                vendor: [0; 5],
+            }),
+        };
+        assert_eq!(
+            emergency.to_string(),
+            "joint 2 (node 2): EMCY 0x2310 continuous over-current, error register 0x03 (generic, current) (cycle 7)"
+        );
+        let bus = Fault {
+            joint: 0,
+            node: 0,
+            cycle: 9,
+            reason: FaultReason::ForeignMaster { cob_id: 0x080 },
+        };
+        assert_eq!(
+            bus.to_string(),
+            "bus: another master on the bus (COB-ID 0x080) (cycle 9)"
+        );
+    }
 
     #[test]
     fn answer_times_give_bucket_edges_capped_by_the_maximum() {

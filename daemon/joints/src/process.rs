@@ -23,7 +23,7 @@ use crate::MAX_JOINTS;
 use crate::clock::MonotonicClock;
 use crate::config::JointsConfig;
 use crate::driver::{JointDriver, JointStates, SetPoint, StreamState, Submitted};
-use crate::master::{BringUpError, FaultReason, Master, MasterMode};
+use crate::master::{BringUpError, Fault, Master, MasterMode};
 pub use crate::process_config::ProcessConfig;
 
 /// Why the process cannot run.
@@ -153,7 +153,30 @@ fn handle_command<T: CanTransport>(
     }
 }
 
-fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow) -> JointState {
+/// The latched fault in words, formatted once when it changes (a fault is rare; the cycle
+/// does not allocate otherwise).
+#[derive(Default)]
+struct FaultText {
+    fault: Option<Fault>,
+    text: Text,
+}
+
+impl FaultText {
+    fn update(&mut self, fault: Option<Fault>) -> Text {
+        if fault != self.fault {
+            self.fault = fault;
+            self.text = fault.map_or_else(Text::default, |fault| Text::new(&fault.to_string()));
+        }
+        self.text
+    }
+}
+
+fn joint_state(
+    states: &JointStates,
+    applied: Stamp,
+    latency: &mut LatencyWindow,
+    fault_text: &mut FaultText,
+) -> JointState {
     let mut message = JointState {
         applied,
         sample_time_ns: states.deadline_ns,
@@ -186,6 +209,7 @@ fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow
             reserved: 0,
         },
         end_to_end: latency.statistics(),
+        fault: fault_text.update(states.fault),
         ..JointState::default()
     };
     if let Some(refusal) = states.refusal {
@@ -200,7 +224,7 @@ fn joint_state(states: &JointStates, applied: Stamp, latency: &mut LatencyWindow
     }
     if let Some(fault) = states.fault {
         // A bus fault is every joint's.
-        let bus = matches!(fault.reason, FaultReason::BusOff | FaultReason::SendFailed);
+        let bus = fault.reason.is_bus();
         for joint in 0..states.joints.min(MAX_JOINTS) {
             if bus || joint == fault.joint {
                 message.fault_bits[joint] |= FAULT_LATCHED;
@@ -283,6 +307,7 @@ pub fn run_driver<T: CanTransport>(
     driver.refuse_sessions_started_before(vservo_messages::monotonic_now_ns());
     let mut stats = RunStats::default();
     let mut latency = LatencyWindow::new(LATENCY_WINDOW);
+    let mut fault_text = FaultText::default();
     let mut applied = Stamp::default();
     let mut submitted: Option<(u64, Stamp)> = None;
     let stop_bound = stop_cycle_bound(driver.master().config());
@@ -325,7 +350,7 @@ pub fn run_driver<T: CanTransport>(
                 applied = stamp;
             }
         }
-        states_out.send_copy(joint_state(&states, applied, &mut latency))?;
+        states_out.send_copy(joint_state(&states, applied, &mut latency, &mut fault_text))?;
         if stopping {
             stats.stop_cycles += 1;
             let still = states.velocity[..joints].iter().all(|v| *v == 0.0);
@@ -341,7 +366,12 @@ pub fn run_driver<T: CanTransport>(
                         "not every drive followed Shutdown: left to its heartbeat consumer"
                     );
                 }
-                states_out.send_copy(joint_state(driver.states(), applied, &mut latency))?;
+                states_out.send_copy(joint_state(
+                    driver.states(),
+                    applied,
+                    &mut latency,
+                    &mut fault_text,
+                ))?;
                 stats.answers = driver.master().stats().answers;
                 return Ok(stats);
             }

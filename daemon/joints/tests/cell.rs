@@ -123,3 +123,8 @@ fn bus_errors_are_seen_and_bus_off_faults() {
 fn a_full_transmit_queue_drops_frames_then_faults() {
     scenarios::a_full_transmit_queue_drops_frames_then_faults("crs-a255.toml", WINDOW_MS, bus());
 }
+
+#[test]
+fn a_foreign_master_faults() {
+    scenarios::a_foreign_master_faults("crs-a255.toml", WINDOW_MS, bus());
+}

@@ -307,6 +307,9 @@ pub struct JointState {
     pub drives_mode: u32,
     pub refused_increment: f64,
     pub refused_limit: f64,
+    /// The latched fault in words (empty without one): which joint or the bus, why — an
+    /// EMCY with its code's meaning and the error register.
+    pub fault: Text,
 }
 
 /// The joint driver's supervision of the set-point stream (`JointState::stream_state`).

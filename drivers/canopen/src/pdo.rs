@@ -141,11 +141,83 @@ impl Emergency {
             _ => "reserved",
         }
     }
+
+    /// The code in words: the CiA 301 / CiA 402 meaning of the codes drives commonly send,
+    /// else the class of its high byte.
+    pub fn description(&self) -> &'static str {
+        match self.code {
+            0x0000 => "error reset or no error",
+            0x1000 => "generic error",
+            0x2310 => "continuous over-current",
+            0x2320 => "short circuit",
+            0x2330 => "earth leakage",
+            0x3110 => "mains over-voltage",
+            0x3120 => "mains under-voltage",
+            0x3210 => "DC link over-voltage",
+            0x3220 => "DC link under-voltage",
+            0x4210 => "excess temperature of the device",
+            0x4310 => "excess temperature of the drive",
+            0x5000 => "device hardware",
+            0x6010 => "software reset (watchdog)",
+            0x6100 => "internal software",
+            0x6320 => "parameter error",
+            0x7121 => "motor blocked",
+            0x7300 => "sensor",
+            0x7305 => "incremental sensor 1 fault",
+            0x7500 => "communication",
+            0x8110 => "CAN overrun (objects lost)",
+            0x8120 => "CAN in error passive mode",
+            0x8130 => "life guard or heartbeat error",
+            0x8140 => "recovered from bus off",
+            0x8150 => "CAN-ID collision",
+            0x8210 => "PDO not processed due to length error",
+            0x8220 => "PDO length exceeded",
+            0x8240 => "unexpected SYNC data length",
+            0x8250 => "RPDO time-out",
+            0x8611 => "following error",
+            0x8612 => "reference limit",
+            0x9000 => "external error",
+            _ => self.class(),
+        }
+    }
+}
+
+/// The CiA 301 error register (0x1001) bits set in `register`, by name, without allocating.
+pub fn error_register_names(register: u8) -> impl Iterator<Item = &'static str> {
+    const NAMES: [&str; 8] = [
+        "generic",
+        "current",
+        "voltage",
+        "temperature",
+        "communication",
+        "device profile",
+        "reserved",
+        "manufacturer",
+    ];
+    (0..8)
+        .filter(move |bit| register & (1 << bit) != 0)
+        .map(|bit| NAMES[bit])
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn emergencies_are_described_by_code_then_by_class() {
+        let emcy = |code| Emergency {
+            code,
+            register: 0,
+            vendor: [0; 5],
+        };
+        assert_eq!(emcy(0x2310).description(), "continuous over-current");
+        assert_eq!(emcy(0x8130).description(), "life guard or heartbeat error");
+        assert_eq!(emcy(0x8611).description(), "following error");
+        assert_eq!(emcy(0x2399).description(), "current", "the class");
+        assert_eq!(emcy(0x3399).description(), "voltage");
+        let names: Vec<_> = error_register_names(0x83).collect();
+        assert_eq!(names, ["generic", "current", "manufacturer"]);
+    }
 
     #[test]
     fn pdos_have_the_mapped_layout() {

@@ -55,6 +55,7 @@ on_vcan! {
     joints_bring_up_configures_real_drives_on_vcan => bring_up_configures_real_drives("crs-a255.toml");
     joints_a_restarted_driver_leaves_a_faulted_drive_disabled_on_vcan => a_restarted_driver_leaves_a_faulted_drive_disabled("crs-a255.toml");
     joints_bus_errors_are_seen_and_bus_off_faults_on_vcan => bus_errors_are_seen_and_bus_off_faults("crs-a255.toml");
+    joints_a_foreign_master_faults_on_vcan => a_foreign_master_faults("crs-a255.toml");
 }
 
 #[test]

@@ -1393,3 +1393,50 @@ pub fn a_full_transmit_queue_drops_frames_then_faults<T: CanTransport + Send + '
     failing.store(false, Ordering::SeqCst);
     recover(&mut driver, &cell);
 }
+
+/// Another master on the bus (a second bus member sending what only a master sends: SYNC, an
+/// RPDO to one of our drives, an NMT command, a heartbeat as our node id): each faults at
+/// once, named by its COB-ID; with it gone, a fault reset and an enable bring the drives back.
+pub fn a_foreign_master_faults<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    mut open: impl FnMut() -> T + Clone + 'static,
+) {
+    use vservo_canopen::nmt::NmtCommand;
+    use vservo_canopen::pdo::{self, Rpdo1};
+    let (cell, mut driver) = bring_up(config(config_name, window_ms), open.clone());
+    let mut other = open();
+    let node = cell.config.joints[1].node_id;
+    let master_id = cell.config.heartbeat.master_node_id;
+    let frames = [
+        (pdo::sync_frame(), 0x080),
+        (
+            Rpdo1 {
+                controlword: 0x0f,
+                target: 0,
+            }
+            .frame(node),
+            0x200 + u16::from(node),
+        ),
+        (NmtCommand::Start.frame(node), 0x000),
+        (
+            vservo_canopen::nmt::heartbeat_frame(
+                master_id,
+                vservo_canopen::nmt::NmtState::Operational,
+            ),
+            0x700 + u16::from(master_id),
+        ),
+    ];
+    for (frame, cob_id) in frames {
+        other.send(&frame).unwrap();
+        let states = *driver.cycle().unwrap();
+        let fault = states.fault.expect("another master faults");
+        assert_eq!(
+            fault.reason,
+            FaultReason::ForeignMaster { cob_id },
+            "{frame:?}"
+        );
+        assert_eq!(states.mode, MasterMode::Fault);
+        recover(&mut driver, &cell);
+    }
+}
