@@ -346,6 +346,14 @@ impl Cell {
                 &format!("drives.profiles.{profile}.init[{entry}]"),
                 problem.to_string(),
             ),
+            DrivesError::Profile {
+                profile,
+                key,
+                problem,
+            } => invalid(
+                &format!("drives.profiles.{profile}.{key}"),
+                problem.to_string(),
+            ),
             DrivesError::Joint {
                 joint,
                 key,

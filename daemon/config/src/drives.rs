@@ -30,6 +30,12 @@ pub enum ConfigError {
         entry: usize,
         problem: Problem,
     },
+    #[error("profiles.{profile}.{key}: {problem}")]
+    Profile {
+        profile: String,
+        key: &'static str,
+        problem: Problem,
+    },
 }
 
 /// What is wrong with a value.
@@ -129,6 +135,33 @@ pub struct DriveProfile {
     /// quick-stop deceleration (0x6085), brake timing, vendor objects.
     #[serde(default)]
     pub init: Vec<InitSdo>,
+    /// CiA 402 homing (mode 6), run on the operator's `vservoctl home` before the drive may
+    /// be enabled. Absent: the drive's position is taken as absolute (an absolute encoder,
+    /// or a reference the drive keeps itself).
+    #[serde(default)]
+    pub homing: Option<Homing>,
+}
+
+/// A drive profile's homing: the objects written at bring-up and how long it may take.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Homing {
+    /// 0x6098, the drive's homing method (CiA 402-2: 1-35 with switches and index pulses,
+    /// 37 on the current position).
+    pub method: i8,
+    /// 0x6099:1 and :2 (counts/s): the search for the switch, then for the index or zero.
+    #[serde(default)]
+    pub speed_switch: u32,
+    #[serde(default)]
+    pub speed_zero: u32,
+    /// 0x609A (counts/s²); 0: not written, the drive keeps its own.
+    #[serde(default)]
+    pub acceleration: u32,
+    /// 0x607C (counts): what the home position reads as.
+    #[serde(default)]
+    pub offset: i32,
+    /// From the start to "homing attained", at most.
+    pub timeout_ms: u64,
 }
 
 /// One SDO of a profile's `init` list.
@@ -423,6 +456,15 @@ impl JointsConfig {
             });
         }
         for (profile, drive) in &self.profiles {
+            if let Some(homing) = &drive.homing
+                && homing.timeout_ms == 0
+            {
+                return Err(ConfigError::Profile {
+                    profile: profile.clone(),
+                    key: "homing.timeout_ms",
+                    problem: Problem::NotPositive(0.0),
+                });
+            }
             for (entry, sdo) in drive.init.iter().enumerate() {
                 sdo.validate().map_err(|problem| ConfigError::ProfileInit {
                     profile: profile.clone(),

@@ -181,3 +181,40 @@ fn drive_profiles_are_read_and_checked() {
     .unwrap_err();
     assert!(error.contains("drives.profiles.unused.init[0]"), "{error}");
 }
+
+#[test]
+fn a_homing_profile_is_read_and_its_time_out_checked() {
+    let homing = [
+        "drives.profiles.homed.homing={ method = 37, offset = -1200, timeout_ms = 5000 }",
+        "drives.joints[2].profile=\"homed\"",
+    ];
+    let config = joints("crs-a255.toml", &homing).unwrap();
+    let homing = config.joints[2].profile.homing.as_ref().expect("homes");
+    assert_eq!(
+        (homing.method, homing.offset, homing.timeout_ms),
+        (37, -1200, 5000)
+    );
+    assert_eq!(
+        (homing.speed_switch, homing.acceleration),
+        (0, 0),
+        "defaults"
+    );
+    assert_eq!(config.joints[1].profile.homing, None);
+
+    let error = joints(
+        "crs-a255.toml",
+        &["drives.profiles.homed.homing={ method = 37, timeout_ms = 0 }"],
+    )
+    .unwrap_err();
+    assert!(
+        error.contains("drives.profiles.homed.homing.timeout_ms")
+            && error.contains("greater than zero"),
+        "{error}"
+    );
+    let error = joints(
+        "crs-a255.toml",
+        &["drives.profiles.homed.homing={ method = 37, timeout_ms = 10, speed = 3 }"],
+    )
+    .unwrap_err();
+    assert!(error.contains("speed"), "{error}");
+}

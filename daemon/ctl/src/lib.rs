@@ -43,7 +43,7 @@ pub mod exit {
 #[command(
     name = "vservoctl",
     version,
-    about = "Operate a running vservo: enable, start, stop, retarget, status, disable, fault-reset",
+    about = "Operate a running vservo: home, enable, start, stop, retarget, status, disable, fault-reset",
     after_help = "Exit codes: 0 done, 1 no answer / message error, 2 bad input (nothing sent), \
                   3 vservo not running, 4 refused by the controller or the joint driver, \
                   5 not permitted (group vservo)."
@@ -99,6 +99,10 @@ enum Command {
     Enable,
     /// Controlled stop of the joints, then every drive back to Switched On.
     Disable,
+    /// Reference the joints whose drive profile homes: each drive runs its homing method
+    /// (from Switched On; the drives return there). Needed before the first `enable` after
+    /// the joint driver started.
+    Home,
 }
 
 #[derive(Debug, Args)]
@@ -242,6 +246,10 @@ fn prepare(command: &Command) -> Result<Prepared, CtlError> {
             drives = Some((JointsCommand::Disable, false));
             "disable"
         }
+        Command::Home => {
+            drives = Some((JointsCommand::Home, false));
+            "home"
+        }
     };
     Ok(Prepared {
         name,
@@ -346,7 +354,7 @@ where
                 }),
                 ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
                 | ErrorKind::MissingSubcommand => Err(CtlError::Usage(
-                    "a command is required: enable, start, stop, retarget, status, disable or fault-reset".into(),
+                    "a command is required: home, enable, start, stop, retarget, status, disable or fault-reset".into(),
                 )),
                 _ => Err(CtlError::Usage(one_line(&error.to_string()))),
             };

@@ -456,6 +456,7 @@ impl FakeJointDriver {
                                     (1, "")
                                 }
                                 JointsCommand::FaultReset => (0, "no fault latched"),
+                                JointsCommand::Home => (0, "no drive's profile homes"),
                             };
                             JointsResponse {
                                 accepted,
@@ -518,12 +519,16 @@ fn enable_and_disable_go_to_the_joint_driver_and_fault_reset_to_both() {
         out.text,
         "fault-reset: accepted; state servoing, law hvs; drives: no fault latched (switched on, not enabled)\n"
     );
+    let error = ctl(&namespace, &["home"]).unwrap_err();
+    assert_eq!(error.exit_code(), exit::REFUSED);
+    assert_eq!(error.to_string(), "home refused: no drive's profile homes");
     assert_eq!(
         *drives.commands.lock().unwrap(),
         [
             JointsCommand::Enable,
             JointsCommand::Disable,
-            JointsCommand::FaultReset
+            JointsCommand::FaultReset,
+            JointsCommand::Home
         ]
     );
     // Enable and disable never reach the controller; each fault reset does.

@@ -128,6 +128,8 @@ pub struct JointStates {
     pub drive_state: [DriveState; MAX_JOINTS],
     pub statusword: [u16; MAX_JOINTS],
     pub mode: MasterMode,
+    /// Every joint's position is referenced (see [`Master::home`]).
+    pub referenced: bool,
     pub stream: StreamState,
     pub fault: Option<Fault>,
     pub last_sequence: Option<u64>,
@@ -179,6 +181,7 @@ impl<T: CanTransport> JointDriver<T> {
             drive_state: [DriveState::default(); MAX_JOINTS],
             statusword: [0; MAX_JOINTS],
             mode: master.mode(),
+            referenced: master.referenced(),
             stream: StreamState::Waiting,
             fault: master.fault(),
             last_sequence: None,
@@ -362,6 +365,13 @@ impl<T: CanTransport> JointDriver<T> {
         Ok(())
     }
 
+    /// The operator's homing ([`Master::home`]): the joints hold until a new session.
+    pub fn home(&mut self) -> Result<(), EnableError> {
+        self.master.home()?;
+        self.require_new_session();
+        Ok(())
+    }
+
     /// The operator's fault reset ([`Master::fault_reset`]): the drives return to standby,
     /// and an [`enable`](Self::enable) is still needed. Returns whether a fault was latched.
     pub fn fault_reset(&mut self) -> bool {
@@ -507,6 +517,7 @@ impl<T: CanTransport> JointDriver<T> {
             states.statusword[joint] = master.statusword(joint);
         }
         states.mode = master.mode();
+        states.referenced = master.referenced();
         states.stream = self.stream;
         states.fault = master.fault();
         states.last_sequence = self.last_sequence;

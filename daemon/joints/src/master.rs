@@ -31,6 +31,10 @@ pub enum MasterMode {
     /// The operator's enable: walking the drives to Operation Enabled, targets seeded from
     /// the actual positions.
     Enabling,
+    /// The operator's homing: the drives whose profile homes run their homing method (mode
+    /// 6, Operation Enabled, controlword bit 4), the others stay Switched On; `Standby` when
+    /// every one is referenced.
+    Homing,
     /// All drives follow the commanded targets.
     Operational,
     /// Quick stop commanded by request (controlword 0x02).
@@ -48,7 +52,9 @@ impl MasterMode {
         match self {
             Self::Standby | Self::Resetting => Some(DriveState::SwitchedOn),
             Self::Enabling => Some(DriveState::OperationEnabled),
-            Self::Operational | Self::QuickStop | Self::Fault | Self::Disabled => None,
+            Self::Homing | Self::Operational | Self::QuickStop | Self::Fault | Self::Disabled => {
+                None
+            }
         }
     }
 }
@@ -75,6 +81,13 @@ pub enum FaultReason {
     BusOff,
     /// Frames could not be sent in `timeouts.send_failure_cycles` consecutive cycles.
     SendFailed,
+    /// Homing mode: the drive reports a homing error (statusword bit 13).
+    HomingError { statusword: u16 },
+    /// Homing not attained within the profile's `homing.timeout_ms`.
+    HomingTimeout { state: DriveState },
+    /// Homed, but the drive did not return to CSP, or its position now lies outside the
+    /// joint's limits.
+    HomingFailed { position: f64 },
     /// Another master is on the bus: a frame only a master sends (NMT, SYNC, an RPDO to one
     /// of our drives, a heartbeat as our node id) came from someone else (a socket never
     /// receives its own frames). Two masters would drive the same axes.
@@ -143,6 +156,14 @@ impl std::fmt::Display for FaultReason {
             Self::LeftOperationEnabled { state } => {
                 write!(f, "left Operation Enabled for {state:?}")
             }
+            Self::HomingError { statusword } => {
+                write!(f, "homing error (statusword {statusword:#06x})")
+            }
+            Self::HomingTimeout { state } => write!(f, "homing not attained in time ({state:?})"),
+            Self::HomingFailed { position } => write!(
+                f,
+                "homed, but not back in CSP within its limits (position {position:.4})"
+            ),
             Self::BusOff => write!(f, "CAN controller bus-off"),
             Self::SendFailed => write!(f, "frames could not be sent (transmit queue full?)"),
             Self::ForeignMaster { cob_id } => {
@@ -352,18 +373,20 @@ pub enum BringUpError {
         error: SdoError,
     },
     #[error(
-        "joint {joint:?} (node {node}): modes of operation display is still {display}, not 8 (CSP), {timeout_ms} ms after 0x6060 was written"
+        "joint {joint:?} (node {node}): modes of operation display is still {display}, not {mode}, {timeout_ms} ms after 0x6060 was written"
     )]
     ModeNotConfirmed {
         joint: String,
         node: u8,
+        mode: i8,
         display: i32,
         timeout_ms: u64,
     },
     #[error(
-        "joint {joint:?} (node {node}): supported drive modes (0x6502) {supported:#010x} lack cyclic synchronous position (bit 7)"
+        "joint {joint:?} (node {node}): supported drive modes (0x6502) {supported:#010x} lack {mode}"
     )]
     ModeNotSupported {
+        mode: &'static str,
         joint: String,
         node: u8,
         supported: u32,
@@ -426,8 +449,17 @@ pub enum EnableError {
         node: u8,
         state: DriveState,
     },
-    #[error("the drives are being reset or disabled")]
+    #[error("the drives are being reset, homed or disabled")]
     Busy,
+    /// The joint's profile homes, and it has not been homed since bring-up.
+    #[error("joint {joint} (node {node}) is not referenced: vservoctl home first")]
+    NotReferenced { joint: usize, node: u8 },
+    /// [`Master::home`] without a drive whose profile homes.
+    #[error("no drive's profile homes")]
+    NothingToHome,
+    /// Switching a drive to homing mode failed.
+    #[error(transparent)]
+    HomingMode(#[from] BringUpError),
     /// While walking to Operation Enabled ([`Master::run_until_enabled`]).
     #[error("fault while enabling: {0}")]
     FaultWhileEnabling(Fault),
@@ -452,7 +484,20 @@ struct Drive {
     emergency: Option<Emergency>,
     following_error_cycles: u64,
     state_since_cycle: u64,
+    /// The position is referenced: no homing in its profile, or homed since bring-up.
+    referenced: bool,
+    /// This homing run reported "homing attained".
+    homed: bool,
 }
+
+/// Modes of operation (0x6060).
+const MODE_HOMING: i8 = 6;
+const MODE_CSP: i8 = 8;
+/// Controlword bit 4 in homing mode: homing operation start.
+const HOMING_START: u16 = 1 << 4;
+/// Statusword bits 12 and 13 in homing mode: homing attained, homing error.
+const HOMING_ATTAINED: u16 = 1 << 12;
+const HOMING_ERROR: u16 = 1 << 13;
 
 /// How long one frame may wait for room in a full transmit queue: the cycle's frames (an
 /// RPDO per joint, SYNC, the heartbeat) together never wait longer than one period.
@@ -482,6 +527,8 @@ pub struct Master<T: CanTransport> {
     sync_sent: bool,
     /// The COB-ID of the first frame another master sent, until a fault reset.
     foreign_master: Option<u16>,
+    /// When the operator's homing began.
+    homing_since_cycle: u64,
 }
 
 impl<T: CanTransport> std::fmt::Debug for Master<T> {
@@ -529,6 +576,7 @@ impl<T: CanTransport> Master<T> {
             send_failure_cycles: 0,
             sync_sent: false,
             foreign_master: None,
+            homing_since_cycle: 0,
         };
         master.await_boot()?;
         for joint in 0..master.joints {
@@ -747,16 +795,36 @@ impl<T: CanTransport> Master<T> {
         self.check_identity(joint)?;
         if let Some(supported) = self.read_if_present(joint, 0x6502, 0)? {
             const CSP: u32 = 1 << 7;
-            if supported.as_u32() & CSP == 0 {
-                return Err(BringUpError::ModeNotSupported {
-                    joint: cfg.name,
-                    node,
-                    supported: supported.as_u32(),
-                });
+            const HOMING: u32 = 1 << 5;
+            for (bit, needed, mode) in [
+                (CSP, true, "cyclic synchronous position (bit 7)"),
+                (
+                    HOMING,
+                    cfg.profile.homing.is_some(),
+                    "homing (bit 5), which its profile uses",
+                ),
+            ] {
+                if needed && supported.as_u32() & bit == 0 {
+                    return Err(BringUpError::ModeNotSupported {
+                        mode,
+                        joint: cfg.name,
+                        node,
+                        supported: supported.as_u32(),
+                    });
+                }
             }
         }
-        self.write(joint, 0x6060, 0, Value::i8(8))?;
-        self.await_mode(joint)?;
+        self.write(joint, 0x6060, 0, Value::i8(MODE_CSP))?;
+        self.await_mode(joint, MODE_CSP)?;
+        if let Some(homing) = &cfg.profile.homing {
+            self.write(joint, 0x6098, 0, Value::i8(homing.method))?;
+            self.write(joint, 0x6099, 1, Value::u32(homing.speed_switch))?;
+            self.write(joint, 0x6099, 2, Value::u32(homing.speed_zero))?;
+            if homing.acceleration != 0 {
+                self.write(joint, 0x609a, 0, Value::u32(homing.acceleration))?;
+            }
+            self.write(joint, 0x607c, 0, Value::i32(homing.offset))?;
+        }
         self.write(
             joint,
             0x60c2,
@@ -808,7 +876,10 @@ impl<T: CanTransport> Master<T> {
         }
         let actual = self.read(joint, 0x6064, 0)?.as_i32();
         let position = cfg.to_rad(actual);
-        if position < cfg.lower || position > cfg.upper {
+        // An incremental position means nothing before homing.
+        let referenced = cfg.profile.homing.is_none();
+        self.drives[joint].referenced = referenced;
+        if referenced && (position < cfg.lower || position > cfg.upper) {
             return Err(BringUpError::OutsideLimits {
                 joint: cfg.name,
                 node,
@@ -854,19 +925,20 @@ impl<T: CanTransport> Master<T> {
         Ok(())
     }
 
-    /// Polls 0x6061 until it shows CSP (8): a drive may take a while to switch modes.
-    fn await_mode(&mut self, joint: usize) -> Result<(), BringUpError> {
+    /// Polls 0x6061 until it shows `mode`: a drive may take a while to switch modes.
+    fn await_mode(&mut self, joint: usize, mode: i8) -> Result<(), BringUpError> {
         let timeout_ms = self.config.timeouts.transition_ms;
         let deadline = Instant::now() + Duration::from_millis(timeout_ms);
         loop {
             let display = self.read(joint, 0x6061, 0)?.as_i32();
-            if display == 8 {
+            if display == i32::from(mode) {
                 return Ok(());
             }
             if Instant::now() >= deadline {
                 return Err(BringUpError::ModeNotConfirmed {
                     joint: self.joint_config(joint).name.clone(),
                     node: self.drives[joint].node,
+                    mode,
                     display,
                     timeout_ms,
                 });
@@ -1116,6 +1188,14 @@ impl<T: CanTransport> Master<T> {
             tracing::info!("every drive in Operation Enabled: operational");
             self.mode = MasterMode::Operational;
         }
+        if self.mode == MasterMode::Homing
+            && self.all_in(DriveState::SwitchedOn)
+            && (0..self.joints).all(|joint| {
+                self.drives[joint].homed || self.config.joints[joint].profile.homing.is_none()
+            })
+        {
+            self.finish_homing();
+        }
         if self.mode == MasterMode::Resetting && self.all_in(DriveState::SwitchedOn) {
             tracing::info!("faults reset, every drive Switched On: standby (enable needed)");
             self.mode = MasterMode::Standby;
@@ -1149,6 +1229,28 @@ impl<T: CanTransport> Master<T> {
                         state::next_switch_on_command(drive.state, drive.controlword, reset)
                             .unwrap_or(Command::SwitchOn);
                     drive.controlword = command.controlword();
+                }
+                MasterMode::Homing => {
+                    drive.motion = seeded;
+                    let homes = self.config.joints[joint].profile.homing.is_some();
+                    let command = if !homes || drive.homed {
+                        state::next_switch_on_command(drive.state, drive.controlword, false)
+                            .unwrap_or(Command::SwitchOn)
+                    } else {
+                        state::next_enable_command(drive.state, drive.controlword)
+                            .filter(|command| *command != Command::FaultReset)
+                            .unwrap_or(Command::EnableOperation)
+                    };
+                    let mut word = command.controlword();
+                    // Bit 4 rises once the drive is in Operation Enabled: the start.
+                    if homes
+                        && !drive.homed
+                        && drive.state == DriveState::OperationEnabled
+                        && drive.controlword & 0x0f == 0x0f
+                    {
+                        word |= HOMING_START;
+                    }
+                    drive.controlword = word;
                 }
                 MasterMode::Enabling => {
                     if drive.state != DriveState::OperationEnabled {
@@ -1297,6 +1399,28 @@ impl<T: CanTransport> Master<T> {
                 Some(FaultReason::Emergency(emergency))
             } else if drive.missing_tpdo_cycles >= self.config.timeouts.missing_tpdo_cycles {
                 Some(FaultReason::MissingTpdo)
+            } else if self.mode == MasterMode::Homing {
+                let homing = cfg.profile.homing.as_ref();
+                let limit = homing.map_or(0, |h| self.config.cycles_for_ms(h.timeout_ms));
+                if word & status::FAULT != 0 {
+                    Some(FaultReason::DriveFault { statusword: word })
+                } else if homing.is_none() || drive.homed {
+                    None
+                } else if drive.state == DriveState::OperationEnabled && word & HOMING_ERROR != 0 {
+                    Some(FaultReason::HomingError { statusword: word })
+                } else if drive.state == DriveState::OperationEnabled
+                    && drive.controlword & HOMING_START != 0
+                    && word & (HOMING_ATTAINED | status::TARGET_REACHED)
+                        == HOMING_ATTAINED | status::TARGET_REACHED
+                {
+                    tracing::info!(joint = cfg.name, "homing attained");
+                    drive.homed = true;
+                    None
+                } else {
+                    // Walking to Operation Enabled, then the method itself.
+                    (self.cycle - self.homing_since_cycle >= transition_cycles + limit)
+                        .then_some(FaultReason::HomingTimeout { state: drive.state })
+                }
             } else if let Some(goal) = self.mode.goal_state() {
                 let in_fault = word & status::FAULT != 0;
                 if in_fault && self.mode != MasterMode::Resetting {
@@ -1391,10 +1515,19 @@ impl<T: CanTransport> Master<T> {
                     self.fault.expect("Fault mode carries its fault"),
                 ));
             }
-            MasterMode::Resetting | MasterMode::Disabled | MasterMode::QuickStop => {
+            MasterMode::Resetting
+            | MasterMode::Homing
+            | MasterMode::Disabled
+            | MasterMode::QuickStop => {
                 return Err(EnableError::Busy);
             }
             MasterMode::Standby => {}
+        }
+        if let Some(joint) = (0..self.joints).find(|&j| !self.drives[j].referenced) {
+            return Err(EnableError::NotReferenced {
+                joint,
+                node: self.drives[joint].node,
+            });
         }
         if let Some(joint) =
             (0..self.joints).find(|&j| self.drives[j].state != DriveState::SwitchedOn)
@@ -1409,6 +1542,86 @@ impl<T: CanTransport> Master<T> {
         tracing::info!("operator enable: drives to Operation Enabled");
         self.enter(MasterMode::Enabling);
         Ok(())
+    }
+
+    /// The operator's homing: from `Standby` with every drive Switched On, each drive whose
+    /// profile homes is switched to homing mode (SDO, between two cycles: the drives stand
+    /// still) and `Homing` runs its method; the master returns to `Standby` with those
+    /// drives in CSP again and referenced. Drives without homing are left Switched On.
+    pub fn home(&mut self) -> Result<(), EnableError> {
+        match self.mode {
+            MasterMode::Standby => {}
+            MasterMode::Fault => {
+                return Err(EnableError::Faulted(
+                    self.fault.expect("Fault mode carries its fault"),
+                ));
+            }
+            _ => return Err(EnableError::Busy),
+        }
+        if let Some(joint) =
+            (0..self.joints).find(|&j| self.drives[j].state != DriveState::SwitchedOn)
+        {
+            let drive = &self.drives[joint];
+            return Err(EnableError::NotSwitchedOn {
+                joint,
+                node: drive.node,
+                state: drive.state,
+            });
+        }
+        let homing: Vec<usize> = (0..self.joints)
+            .filter(|&joint| self.joint_config(joint).profile.homing.is_some())
+            .collect();
+        if homing.is_empty() {
+            return Err(EnableError::NothingToHome);
+        }
+        for &joint in &homing {
+            self.write(joint, 0x6060, 0, Value::i8(MODE_HOMING))?;
+            self.await_mode(joint, MODE_HOMING)?;
+            self.drives[joint].homed = false;
+            self.drives[joint].referenced = false;
+        }
+        tracing::info!(joints = ?homing, "operator homing");
+        self.enter(MasterMode::Homing);
+        Ok(())
+    }
+
+    /// Whether every joint's position is referenced (see [`home`](Self::home)).
+    pub fn referenced(&self) -> bool {
+        self.drives[..self.joints].iter().all(|d| d.referenced)
+    }
+
+    /// Every homing drive attained and back in Switched On: CSP again, checked against the
+    /// limits, referenced; `Standby`. A drive that does not follow latches `HomingFailed`.
+    fn finish_homing(&mut self) {
+        for joint in 0..self.joints {
+            if self.joint_config(joint).profile.homing.is_none() {
+                continue;
+            }
+            let back = self
+                .write(joint, 0x6060, 0, Value::i8(MODE_CSP))
+                .and_then(|()| self.await_mode(joint, MODE_CSP));
+            let position = self.actual(joint);
+            let cfg = self.joint_config(joint);
+            let within = position >= cfg.lower && position <= cfg.upper;
+            if let Err(error) = &back {
+                tracing::error!(joint = cfg.name, %error, "back to CSP after homing");
+            }
+            if back.is_err() || !within {
+                let fault = Fault {
+                    joint,
+                    node: self.drives[joint].node,
+                    cycle: self.cycle,
+                    reason: FaultReason::HomingFailed { position },
+                };
+                tracing::error!(%fault, "homing failed: quick-stopping all drives");
+                self.fault = Some(fault);
+                self.mode = MasterMode::Fault;
+                return;
+            }
+            self.drives[joint].referenced = true;
+        }
+        tracing::info!("every joint referenced: standby (enable needed)");
+        self.enter(MasterMode::Standby);
     }
 
     /// The operator's fault reset: clears the latched fault and walks every drive back to
@@ -1446,6 +1659,7 @@ impl<T: CanTransport> Master<T> {
     fn enter(&mut self, mode: MasterMode) {
         self.mode = mode;
         let cycle = self.cycle;
+        self.homing_since_cycle = cycle;
         for joint in 0..self.joints {
             let actual = self.actual(joint);
             let drive = &mut self.drives[joint];

@@ -101,9 +101,11 @@ fn stream_code(stream: StreamState) -> u32 {
     state as u32
 }
 
-fn drives_mode(mode: MasterMode) -> DrivesMode {
+fn drives_mode(mode: MasterMode, referenced: bool) -> DrivesMode {
     match mode {
+        MasterMode::Standby if !referenced => DrivesMode::NotReferenced,
         MasterMode::Standby => DrivesMode::Standby,
+        MasterMode::Homing => DrivesMode::Homing,
         MasterMode::Resetting => DrivesMode::Resetting,
         MasterMode::Enabling => DrivesMode::Enabling,
         MasterMode::Operational => DrivesMode::Operational,
@@ -132,6 +134,10 @@ fn handle_command<T: CanTransport>(
             driver.disable();
             (true, Text::default())
         }
+        Some(JointsCommand::Home) => match driver.home() {
+            Ok(()) => (true, Text::default()),
+            Err(error) => refused(&error.to_string()),
+        },
         Some(JointsCommand::FaultReset) => {
             if driver.fault_reset() {
                 (true, Text::default())
@@ -148,7 +154,7 @@ fn handle_command<T: CanTransport>(
     );
     JointsResponse {
         accepted: u32::from(accepted),
-        drives_mode: drives_mode(driver.master().mode()) as u32,
+        drives_mode: drives_mode(driver.master().mode(), driver.master().referenced()) as u32,
         reason,
     }
 }
@@ -189,7 +195,7 @@ fn joint_state(
         applied_cycle: states.applied_cycle.unwrap_or(0),
         count: states.joints as u32,
         stream_state: stream_code(states.stream),
-        drives_mode: drives_mode(states.mode) as u32,
+        drives_mode: drives_mode(states.mode, states.referenced) as u32,
         bus: BusStatistics {
             frames_sent: states.bus.frames_sent,
             frames_received: states.bus.frames_received,
@@ -394,8 +400,10 @@ impl Shown {
     fn record(&self, states: &JointStates) {
         self.stream
             .store(u64::from(stream_code(states.stream)), Ordering::Relaxed);
-        self.mode
-            .store(drives_mode(states.mode) as u64, Ordering::Relaxed);
+        self.mode.store(
+            drives_mode(states.mode, states.referenced) as u64,
+            Ordering::Relaxed,
+        );
         self.faulted
             .store(u64::from(states.fault.is_some()), Ordering::Relaxed);
         self.overruns.store(states.bus.overruns, Ordering::Relaxed);
@@ -471,7 +479,7 @@ pub fn run(config: &ProcessConfig, shutdown: &Shutdown) -> Result<RunStats, Proc
                 "{} drives on {}: {}",
                 driver.master().joints(),
                 config.interface,
-                drives_mode(driver.master().mode()).name()
+                drives_mode(driver.master().mode(), driver.master().referenced()).name()
             ),
             Box::new(move |rate| shown.line(rate)),
         );

@@ -128,3 +128,12 @@ fn a_full_transmit_queue_drops_frames_then_faults() {
 fn a_foreign_master_faults() {
     scenarios::a_foreign_master_faults("crs-a255.toml", WINDOW_MS, bus());
 }
+
+#[test]
+fn homing_references_the_joints_before_they_may_servo() {
+    scenarios::homing_references_the_joints_before_they_may_servo(
+        "crs-a255.toml",
+        WINDOW_MS,
+        bus(),
+    );
+}

@@ -363,6 +363,10 @@ pub enum DrivesMode {
     Fault = 6,
     /// Shutting down: power stages off.
     Disabled = 7,
+    /// The operator's homing: the drives whose profile homes run their homing method.
+    Homing = 8,
+    /// Switched On, but a joint whose profile homes has not been homed: `Home` first.
+    NotReferenced = 9,
 }
 
 impl DrivesMode {
@@ -375,6 +379,8 @@ impl DrivesMode {
             5 => Some(Self::QuickStop),
             6 => Some(Self::Fault),
             7 => Some(Self::Disabled),
+            8 => Some(Self::Homing),
+            9 => Some(Self::NotReferenced),
             _ => None,
         }
     }
@@ -389,6 +395,8 @@ impl DrivesMode {
             Self::QuickStop => "quick stop",
             Self::Fault => "fault latched",
             Self::Disabled => "disabled",
+            Self::Homing => "homing",
+            Self::NotReferenced => "switched on, not referenced",
         }
     }
 }
@@ -409,6 +417,8 @@ pub enum JointsCommand {
     /// Clears a latched fault: the drives get the fault-reset edge and return to standby
     /// (an `Enable` is still needed).
     FaultReset = 3,
+    /// Standby → homing → standby: the drives whose profile homes run their homing method.
+    Home = 4,
 }
 
 impl JointsCommand {
@@ -417,6 +427,7 @@ impl JointsCommand {
             1 => Some(Self::Enable),
             2 => Some(Self::Disable),
             3 => Some(Self::FaultReset),
+            4 => Some(Self::Home),
             _ => None,
         }
     }

@@ -218,7 +218,7 @@ fn peers_master_refuses_a_python_drive_of_another_identity() {
     let profile = vservo_config::drives::DriveProfile {
         vendor_id: Some(0xabc),
         product_code: Some(0x402),
-        init: Vec::new(),
+        ..Default::default()
     };
     config.profiles.insert("python".into(), profile.clone());
     config.joints[0].profile_name = Some("python".into());

@@ -56,6 +56,7 @@ on_vcan! {
     joints_a_restarted_driver_leaves_a_faulted_drive_disabled_on_vcan => a_restarted_driver_leaves_a_faulted_drive_disabled("crs-a255.toml");
     joints_bus_errors_are_seen_and_bus_off_faults_on_vcan => bus_errors_are_seen_and_bus_off_faults("crs-a255.toml");
     joints_a_foreign_master_faults_on_vcan => a_foreign_master_faults("crs-a255.toml");
+    joints_homing_references_the_joints_on_vcan => homing_references_the_joints_before_they_may_servo("crs-a255.toml");
 }
 
 #[test]

@@ -1067,6 +1067,7 @@ pub fn bring_up_configures_real_drives<T: CanTransport + Send + 'static>(
             value: 2_500_000,
             name: "quick stop deceleration".into(),
         }],
+        homing: None,
     };
     config.profiles.insert("sim".into(), profile.clone());
     for joint in &mut config.joints {
@@ -1439,4 +1440,105 @@ pub fn a_foreign_master_faults<T: CanTransport + Send + 'static>(
         assert_eq!(states.mode, MasterMode::Fault);
         recover(&mut driver, &cell);
     }
+}
+
+/// Homing (CiA 402 mode 6): joints whose profile homes are not referenced after bring-up,
+/// and the enable is refused until the operator's homing; it runs the profile's method (the
+/// simulated drive's "on the current position": the position becomes the home offset, the
+/// joint does not move), returns those drives to CSP and Switched On, leaves the others
+/// Switched On; then the enable and a move work. A method the drive does not run faults
+/// with its homing error.
+pub fn homing_references_the_joints_before_they_may_servo<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + Clone + 'static,
+) {
+    use vservo_config::drives::{DriveProfile, Homing};
+    let homing_config = |method: i8| {
+        let mut config = config(config_name, window_ms);
+        let joint = &config.joints[1];
+        let home = 0.5 * (joint.lower + joint.upper) + 0.1;
+        let offset = joint.to_counts(home);
+        let profile = DriveProfile {
+            homing: Some(Homing {
+                method,
+                speed_switch: 1000,
+                speed_zero: 100,
+                acceleration: 0,
+                offset,
+                timeout_ms: 200,
+            }),
+            ..DriveProfile::default()
+        };
+        config.profiles.insert("homed".into(), profile.clone());
+        config.joints[1].profile_name = Some("homed".into());
+        config.joints[1].profile = profile;
+        (config, home, offset)
+    };
+    let (config, home, offset) = homing_config(37);
+    let (cell, bus) = spawn_cell(config.clone(), open.clone(), |_| Injection::default());
+    let master = Master::bring_up(config.clone(), bus, Box::new(cell.clock.clone())).unwrap();
+    let mut driver = JointDriver::new(master);
+    driver.cycle().unwrap();
+    assert!(!driver.states().referenced);
+    assert!(matches!(
+        driver.enable(),
+        Err(EnableError::NotReferenced { joint: 1, .. })
+    ));
+    let before: Vec<i32> = cell
+        .drives
+        .amplifiers
+        .iter()
+        .map(|a| a.status().actual)
+        .collect();
+    driver.home().unwrap();
+    let mut cycles = 0;
+    while driver.cycle().unwrap().mode == MasterMode::Homing {
+        cycles += 1;
+        assert!(cycles < 100, "homing never ended: {:?}", driver.states());
+    }
+    let states = *driver.states();
+    assert_eq!((states.mode, states.fault), (MasterMode::Standby, None));
+    assert!(states.referenced);
+    for (joint, amp) in cell.drives.amplifiers.iter().enumerate() {
+        let status = amp.status();
+        assert_eq!(status.state, DriveState::SwitchedOn, "joint {joint}");
+        let expected = if joint == 1 { offset } else { before[joint] };
+        assert_eq!(status.actual, expected, "joint {joint}");
+    }
+    let homed_at = cell.config.joints[1].to_rad(offset);
+    assert!((states.position[1] - homed_at).abs() < 1e-9);
+    assert!((homed_at - home).abs() < 1e-4, "within a count of the home");
+    enable(&mut driver);
+    let mut goal = driver.states().commanded;
+    goal[1] += 0.01;
+    for _ in 0..(0.3 / cell.config.cycle_s()) as usize {
+        assert_eq!(track(&mut driver, &goal).fault, None);
+    }
+    assert!(
+        (driver.states().position[1] - (home + 0.01)).abs() < 1e-4,
+        "back in CSP: {:?}",
+        driver.states().position
+    );
+    drop(driver);
+    drop(cell);
+
+    let (config, _, _) = homing_config(1);
+    let (cell, bus) = spawn_cell(config.clone(), open, |_| Injection::default());
+    let master = Master::bring_up(config, bus, Box::new(cell.clock.clone())).unwrap();
+    let mut driver = JointDriver::new(master);
+    driver.cycle().unwrap();
+    driver.home().unwrap();
+    let fault = loop {
+        if let Some(fault) = driver.cycle().unwrap().fault {
+            break fault;
+        }
+        assert!(driver.states().cycle < 200, "no homing error");
+    };
+    assert_eq!(fault.joint, 1);
+    assert!(
+        matches!(fault.reason, FaultReason::HomingError { .. }),
+        "{fault:?}"
+    );
+    assert!(!driver.states().referenced);
 }

@@ -104,10 +104,10 @@ impl Controller {
             return Err(problem.into());
         }
         if let Some(mode) = self.drives_not_operational() {
-            let action = if self.joints.drives_mode == DrivesMode::Fault as u32 {
-                "vservoctl fault-reset, then enable"
-            } else {
-                "vservoctl enable first"
+            let action = match DrivesMode::from_code(self.joints.drives_mode) {
+                Some(DrivesMode::Fault) => "vservoctl fault-reset, then enable",
+                Some(DrivesMode::NotReferenced) => "vservoctl home, then enable",
+                _ => "vservoctl enable first",
             };
             return Err(Refusal::DrivesNotEnabled { mode, action });
         }

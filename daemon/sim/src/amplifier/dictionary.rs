@@ -40,14 +40,26 @@ pub struct Dictionary {
     /// as the predefined connection set has them).
     pub other_rpdo_cobs: [u32; 3],
     pub other_tpdo_cobs: [u32; 3],
+    /// 0x607C home offset, 0x6098 homing method, 0x6099 homing speeds, 0x609A homing
+    /// acceleration.
+    pub home_offset: i32,
+    pub homing_method: i8,
+    pub homing_speeds: [u32; 2],
+    pub homing_acceleration: u32,
 }
 
 /// 0x1018: this simulated drive's identity. Not a CiA-assigned vendor id: "VSRV".
 pub const VENDOR_ID: u32 = 0x5653_5256;
 pub const PRODUCT_CODE: u32 = 0x0000_0402;
 const REVISION: u32 = 0x0001_0000;
-/// 0x6502: cyclic synchronous position (bit 7) only.
-const SUPPORTED_MODES: u32 = 1 << 7;
+/// 0x6502: cyclic synchronous position (bit 7) and homing (bit 5).
+const SUPPORTED_MODES: u32 = 1 << 7 | 1 << 5;
+/// Modes of operation (0x6060): homing, cyclic synchronous position.
+pub const MODE_HOMING: i8 = 6;
+pub const MODE_CSP: i8 = 8;
+/// The homing methods this drive runs: on the current position (CiA 402-2 method 37, and
+/// 35, its number in earlier editions). Any other fails with the homing error bit.
+pub const HOMING_ON_CURRENT_POSITION: [i8; 2] = [35, 37];
 
 /// CiA 402 device type: drive profile 402, servo.
 const DEVICE_TYPE: u32 = 0x0002_0192;
@@ -90,6 +102,10 @@ impl Dictionary {
             other_rpdo_cobs: [0x300, 0x400, 0x500].map(|base| base + u32::from(node)),
             other_tpdo_cobs: [0x280, 0x380, 0x480]
                 .map(|base| PDO_NO_RTR | (base + u32::from(node))),
+            home_offset: 0,
+            homing_method: 0,
+            homing_speeds: [0; 2],
+            homing_acceleration: 0,
         }
     }
 
@@ -203,6 +219,14 @@ impl Dictionary {
                 2 => Ok(Value::i32(self.position_max)),
                 _ => Err(AbortCode::NO_SUBINDEX),
             },
+            0x607c => only_sub0(Value::i32(self.home_offset)),
+            0x6098 => only_sub0(Value::i8(self.homing_method)),
+            0x6099 => match sub {
+                0 => Ok(Value::u8(2)),
+                1 | 2 => Ok(Value::u32(self.homing_speeds[usize::from(sub) - 1])),
+                _ => Err(AbortCode::NO_SUBINDEX),
+            },
+            0x609a => only_sub0(Value::u32(self.homing_acceleration)),
             0x6065 => only_sub0(Value::u32(self.following_window)),
             0x6066 => only_sub0(Value::u16(self.following_timeout_ms)),
             0x605a => only_sub0(Value::i16(self.quick_stop_option)),
@@ -258,12 +282,16 @@ impl Dictionary {
             )?,
             (0x6040, 0) => self.controlword = u as u16,
             (0x6060, 0) => {
-                // This drive implements cyclic synchronous position only.
-                if i != 8 {
+                // This drive implements cyclic synchronous position and homing only.
+                if i != i32::from(MODE_CSP) && i != i32::from(MODE_HOMING) {
                     return Err(AbortCode::VALUE_RANGE);
                 }
-                self.mode = 8
+                self.mode = i as i8
             }
+            (0x607c, 0) => self.home_offset = i,
+            (0x6098, 0) => self.homing_method = i as i8,
+            (0x6099, 1 | 2) => self.homing_speeds[usize::from(sub) - 1] = u,
+            (0x609a, 0) => self.homing_acceleration = u,
             (0x607a, 0) => self.target = i.clamp(self.position_min, self.position_max),
             (0x607d, 1) => self.position_min = i,
             (0x607d, 2) => self.position_max = i,

@@ -91,6 +91,12 @@ pub struct AmplifierStatus {
     pub quick_stop_deceleration: u32,
 }
 
+/// Controlword bit 4 in homing mode: homing operation start.
+const HOMING_START: u16 = 1 << 4;
+/// Statusword bits 12 and 13 in homing mode.
+const HOMING_ATTAINED: u16 = 1 << 12;
+const HOMING_ERROR: u16 = 1 << 13;
+
 /// One simulated amplifier on a bus.
 pub struct Amplifier<T: CanTransport> {
     bus: T,
@@ -107,8 +113,20 @@ pub struct Amplifier<T: CanTransport> {
     following_since_ns: Option<u64>,
     following_error: bool,
     faulted: bool,
+    homing: Homing,
     injection: Arc<Mutex<Injection>>,
     status: Arc<Mutex<AmplifierStatus>>,
+}
+
+/// Homing mode (0x6060 = 6): where the drive's homing stands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Homing {
+    /// Not started (or bit 4 fell): statusword bits 12 and 13 clear.
+    Idle,
+    /// Done: the position is the home offset (bit 12, homing attained; bit 10).
+    Attained,
+    /// The method is not one this drive runs (bit 13, homing error).
+    Error,
 }
 
 fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
@@ -137,6 +155,7 @@ impl<T: CanTransport> Amplifier<T> {
             following_since_ns: None,
             following_error: false,
             faulted: false,
+            homing: Homing::Idle,
             injection: Arc::default(),
             status: Arc::default(),
         };
@@ -367,6 +386,28 @@ impl<T: CanTransport> Amplifier<T> {
             self.state = DriveState::SwitchOnDisabled;
         }
         let enabled = self.state == DriveState::OperationEnabled;
+        let homing_mode = self.od.mode == dictionary::MODE_HOMING;
+        if homing_mode {
+            // The target is not followed in homing mode.
+            self.pending_target = None;
+            let start = enabled && self.od.controlword & HOMING_START != 0;
+            self.homing = match (start, self.homing) {
+                (false, _) => Homing::Idle,
+                (true, Homing::Idle)
+                    if dictionary::HOMING_ON_CURRENT_POSITION.contains(&self.od.homing_method) =>
+                {
+                    // The current position becomes the home offset: the encoder is
+                    // referenced, the joint does not move.
+                    self.position = f64::from(self.od.home_offset);
+                    self.od.target = self.od.home_offset;
+                    Homing::Attained
+                }
+                (true, Homing::Idle) => Homing::Error,
+                (true, done) => done,
+            };
+        } else {
+            self.homing = Homing::Idle;
+        }
         if let Some(target) = self.pending_target.take()
             && enabled
         {
@@ -379,7 +420,7 @@ impl<T: CanTransport> Amplifier<T> {
             drop(status);
             self.od.target = target;
         }
-        if enabled && !injection.stalled {
+        if enabled && !homing_mode && !injection.stalled {
             let keep = self.config.servo.retained_fraction(self.od.cycle_s());
             let target = f64::from(self.od.target);
             let before = self.position;
@@ -390,7 +431,7 @@ impl<T: CanTransport> Amplifier<T> {
         }
         self.od.actual = self.position.round() as i32;
         let error = self.od.target.abs_diff(self.od.actual);
-        if enabled && error > self.od.following_window {
+        if enabled && !homing_mode && error > self.od.following_window {
             let since = *self.following_since_ns.get_or_insert(now);
             if now - since > u64::from(self.od.following_timeout_ms) * 1_000_000 {
                 self.following_error = true;
@@ -414,7 +455,14 @@ impl<T: CanTransport> Amplifier<T> {
 
     fn statusword(&mut self, injection: &Injection) -> u16 {
         let mut word = self.state.statusword_bits() | status::REMOTE;
-        if self.state == DriveState::OperationEnabled {
+        if self.od.mode == dictionary::MODE_HOMING {
+            // Bits 10, 12 and 13 mean target reached, homing attained, homing error here.
+            match self.homing {
+                Homing::Attained => word |= status::TARGET_REACHED | HOMING_ATTAINED,
+                Homing::Error => word |= HOMING_ERROR,
+                Homing::Idle => {}
+            }
+        } else if self.state == DriveState::OperationEnabled {
             word |= status::FOLLOWING_TARGET;
             if self.od.target == self.od.actual {
                 word |= status::TARGET_REACHED;
