@@ -443,7 +443,7 @@ pub enum BringUpError {
 pub enum EnableError {
     #[error("a fault is latched ({0}): fault-reset first")]
     Faulted(Fault),
-    #[error("joint {joint} (node {node}) is {state:?}, not Switched On yet")]
+    #[error("joint {} (node {node}) is {state:?}, not Switched On yet", .joint + 1)]
     NotSwitchedOn {
         joint: usize,
         node: u8,
@@ -452,7 +452,7 @@ pub enum EnableError {
     #[error("the drives are being reset, homed or disabled")]
     Busy,
     /// The joint's profile homes, and it has not been homed since bring-up.
-    #[error("joint {joint} (node {node}) is not referenced: vservoctl home first")]
+    #[error("joint {} (node {node}) is not referenced: vservoctl home first", .joint + 1)]
     NotReferenced { joint: usize, node: u8 },
     /// [`Master::home`] without a drive whose profile homes.
     #[error("no drive's profile homes")]
@@ -1510,11 +1510,7 @@ impl<T: CanTransport> Master<T> {
     pub fn enable(&mut self) -> Result<(), EnableError> {
         match self.mode {
             MasterMode::Enabling | MasterMode::Operational => return Ok(()),
-            MasterMode::Fault => {
-                return Err(EnableError::Faulted(
-                    self.fault.expect("Fault mode carries its fault"),
-                ));
-            }
+            MasterMode::Fault => return Err(self.faulted()),
             MasterMode::Resetting
             | MasterMode::Homing
             | MasterMode::Disabled
@@ -1529,16 +1525,7 @@ impl<T: CanTransport> Master<T> {
                 node: self.drives[joint].node,
             });
         }
-        if let Some(joint) =
-            (0..self.joints).find(|&j| self.drives[j].state != DriveState::SwitchedOn)
-        {
-            let drive = &self.drives[joint];
-            return Err(EnableError::NotSwitchedOn {
-                joint,
-                node: drive.node,
-                state: drive.state,
-            });
-        }
+        self.every_drive_switched_on()?;
         tracing::info!("operator enable: drives to Operation Enabled");
         self.enter(MasterMode::Enabling);
         Ok(())
@@ -1551,23 +1538,10 @@ impl<T: CanTransport> Master<T> {
     pub fn home(&mut self) -> Result<(), EnableError> {
         match self.mode {
             MasterMode::Standby => {}
-            MasterMode::Fault => {
-                return Err(EnableError::Faulted(
-                    self.fault.expect("Fault mode carries its fault"),
-                ));
-            }
+            MasterMode::Fault => return Err(self.faulted()),
             _ => return Err(EnableError::Busy),
         }
-        if let Some(joint) =
-            (0..self.joints).find(|&j| self.drives[j].state != DriveState::SwitchedOn)
-        {
-            let drive = &self.drives[joint];
-            return Err(EnableError::NotSwitchedOn {
-                joint,
-                node: drive.node,
-                state: drive.state,
-            });
-        }
+        self.every_drive_switched_on()?;
         let homing: Vec<usize> = (0..self.joints)
             .filter(|&joint| self.joint_config(joint).profile.homing.is_some())
             .collect();
@@ -1583,6 +1557,22 @@ impl<T: CanTransport> Master<T> {
         tracing::info!(joints = ?homing, "operator homing");
         self.enter(MasterMode::Homing);
         Ok(())
+    }
+
+    /// `NotSwitchedOn` for the first drive not in Switched On.
+    fn every_drive_switched_on(&self) -> Result<(), EnableError> {
+        match (0..self.joints).find(|&j| self.drives[j].state != DriveState::SwitchedOn) {
+            Some(joint) => Err(EnableError::NotSwitchedOn {
+                joint,
+                node: self.drives[joint].node,
+                state: self.drives[joint].state,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    fn faulted(&self) -> EnableError {
+        EnableError::Faulted(self.fault.expect("Fault mode carries its fault"))
     }
 
     /// Whether every joint's position is referenced (see [`home`](Self::home)).
