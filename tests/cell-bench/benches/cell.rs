@@ -212,6 +212,43 @@ type ProbeRun = (Vec<(u64, u64)>, bool);
 /// which it woke more than [`PROBE_LATE_NS`] late. When every probe is late at once, the
 /// whole VM stood still (docs/benchmarks.md). Each runs SCHED_FIFO 99 where permitted, so
 /// that only its CPU not running can make it late; the flag says whether it did.
+/// A member of the cell's user-space bus `bus` that notes when each SYNC arrives, until
+/// `done` (nothing without such a bus).
+fn spawn_sync_watch(bus: &str, done: &Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<u64>> {
+    let (bus, done) = (bus.to_owned(), Arc::clone(done));
+    std::thread::spawn(move || {
+        let sync = vservo_can::CanId::standard(0x080).expect("a standard id");
+        let began = Instant::now();
+        let mut member = loop {
+            match vservo_can::ShmBusMember::open(&bus) {
+                Ok(member) => break member,
+                Err(_)
+                    if began.elapsed() < Duration::from_secs(10)
+                        && !done.load(Ordering::Relaxed) =>
+                {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                Err(error) => {
+                    eprintln!("cell-bench: no SYNC watch on bus {bus:?}: {error}");
+                    return Vec::new();
+                }
+            }
+        };
+        let mut times = Vec::with_capacity(1 << 16);
+        while !done.load(Ordering::Relaxed) {
+            match vservo_can::CanTransport::receive(&mut member, Duration::from_millis(20)) {
+                Ok(Some(frame)) if frame.id() == Some(sync) => times.push(monotonic_now_ns()),
+                Ok(_) => {}
+                Err(error) => {
+                    eprintln!("cell-bench: SYNC watch ended: {error}");
+                    break;
+                }
+            }
+        }
+        times
+    })
+}
+
 fn spawn_probes(done: &Arc<AtomicBool>) -> Vec<std::thread::JoinHandle<ProbeRun>> {
     const SLEEP: Duration = Duration::from_millis(1);
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -393,7 +430,13 @@ fn measure(
         },
     )?;
     eprintln!("cell-bench [{label}]: starting the simulated cell in namespace {namespace}");
+    let bus_cycle_ns = match config.cell_for(true) {
+        Some(cell) => vservo_config::Cell::load(cell, &[])?.joints.cycle_ns(),
+        None => 0,
+    };
     let stack = start(plan, StopFlag::new())?;
+    let syncs_done = Arc::new(AtomicBool::new(false));
+    let sync_watch = spawn_sync_watch(&overrides.bus, &syncs_done);
 
     let (node, _) = open_node("cell-bench")?;
     let services = Services::new(&node, namespace);
@@ -477,12 +520,15 @@ fn measure(
         }
     }
 
-    // The window starts with the first frame the controller answered.
+    let started_ns = monotonic_now_ns();
+    // The window starts with the first frame the controller answered after the start.
     let patience = Duration::from_secs(5);
     let asked = Instant::now();
     let window_start_ns = loop {
         read_all(&mut recorder)?;
-        if let Some(capture) = recorder.first_setpoint_capture_ns() {
+        // Set points still queued from before the operator's enable and start (the drives
+        // standing by: nothing applied) are not the loop this measures.
+        if let Some(capture) = recorder.first_setpoint_capture_ns(started_ns) {
             break capture;
         }
         if asked.elapsed() > patience {
@@ -533,6 +579,9 @@ fn measure(
         std::thread::sleep(Duration::from_millis(1));
     }
     probes_done.store(true, Ordering::Relaxed);
+    syncs_done.store(true, Ordering::Relaxed);
+    let syncs = sync_watch.join().map_err(|_| BenchError::ProbePanicked)?;
+    recorder.on_syncs(syncs, bus_cycle_ns);
     let mut probes_realtime = true;
     for probe in probes {
         let (gaps, realtime) = probe.join().map_err(|_| BenchError::ProbePanicked)?;

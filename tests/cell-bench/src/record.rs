@@ -128,6 +128,20 @@ pub struct Summary {
     pub near_cpu_stall: Option<Coincidence>,
     /// Every lost cycle, in time order.
     pub misses: Vec<Miss>,
+    /// The SYNC period as a bus member of the bench receives the frames (its own scheduling
+    /// included: an upper bound of the master's jitter); `None` when the bench saw no bus.
+    pub sync: Option<SyncSummary>,
+}
+
+/// The bus's SYNC period in the window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SyncSummary {
+    pub cycle_ns: u64,
+    pub period: Distribution,
+    /// Intervals over 1.5 bus cycles (a late or lost SYNC) and whether they lie near a
+    /// stall of one CPU (`None`: no probes ran): those not near one are the daemon's own.
+    pub late: u64,
+    pub late_near_cpu_stall: Option<Coincidence>,
 }
 
 /// One lost cycle: when, where, and the stall of one CPU nearest to it.
@@ -256,6 +270,9 @@ pub struct Recorder {
     /// First CAN-write time per applied frame whose set point the bench had not read yet
     /// (it reads the streams in turn: a joint state can come out before its set point).
     early_writes: BTreeMap<u64, u64>,
+    /// SYNC receive times on the bus, and the bus cycle.
+    syncs: Vec<u64>,
+    bus_cycle_ns: u64,
 }
 
 impl Recorder {
@@ -273,6 +290,8 @@ impl Recorder {
             early_writes: BTreeMap::new(),
             steal: Vec::with_capacity(cycles),
             probes: Vec::new(),
+            syncs: Vec::new(),
+            bus_cycle_ns: 0,
         }
     }
 
@@ -346,15 +365,22 @@ impl Recorder {
     }
 
     /// The VM's steal counter (`cpu::read_steal`) read at `time_ns`.
+    /// The SYNC receive times a bus member saw, and the bus cycle they should be apart.
+    pub fn on_syncs(&mut self, times: Vec<u64>, bus_cycle_ns: u64) {
+        self.syncs = times;
+        self.bus_cycle_ns = bus_cycle_ns;
+    }
+
     pub fn on_steal(&mut self, time_ns: u64, ticks: u64) {
         self.steal.push((time_ns, ticks));
     }
 
-    /// Capture time of the first frame a set point was seen for: where servoing began.
-    pub fn first_setpoint_capture_ns(&self) -> Option<u64> {
+    /// Capture time of the first frame a set point was seen for, captured at `not_before_ns`
+    /// or later: where servoing began.
+    pub fn first_setpoint_capture_ns(&self, not_before_ns: u64) -> Option<u64> {
         self.frames
             .values()
-            .find(|f| f.setpoint_publish_ns.is_some())
+            .find(|f| f.setpoint_publish_ns.is_some() && f.capture_ns >= not_before_ns)
             .map(|f| f.capture_ns)
     }
 
@@ -511,6 +537,27 @@ impl Recorder {
         cpu_stalls.sort_unstable();
         let near_cpu_stall = (!self.probes.is_empty())
             .then(|| coincidence(&loss_times, &cpu_stalls, from_ns, to_ns));
+        let sync = (self.bus_cycle_ns > 0).then(|| {
+            let syncs: Vec<u64> = self
+                .syncs
+                .iter()
+                .copied()
+                .filter(|t| in_window(*t))
+                .collect();
+            let mut periods: Vec<u64> = syncs.windows(2).map(|w| w[1] - w[0]).collect();
+            let late: Vec<u64> = syncs
+                .windows(2)
+                .filter(|w| (w[1] - w[0]) * 2 > self.bus_cycle_ns * 3)
+                .map(|w| w[1])
+                .collect();
+            SyncSummary {
+                cycle_ns: self.bus_cycle_ns,
+                period: Distribution::of(&mut periods),
+                late: late.len() as u64,
+                late_near_cpu_stall: (!self.probes.is_empty())
+                    .then(|| coincidence(&late, &cpu_stalls, from_ns, to_ns)),
+            }
+        });
         let misses = lost
             .iter()
             .map(|&(time_ns, what)| Miss {
@@ -539,6 +586,7 @@ impl Recorder {
             cpu_stalls,
             near_cpu_stall,
             misses,
+            sync,
         }
     }
 }
@@ -825,5 +873,24 @@ mod tests {
     fn sequence_gaps_ignore_repeats() {
         assert_eq!(sequence_gaps([1, 2, 2, 5, 6].into_iter()), 2);
         assert_eq!(sequence_gaps(std::iter::empty()), 0);
+    }
+
+    #[test]
+    fn sync_periods_and_late_syncs_near_stalls_are_counted() {
+        let cycle = 5_000_000;
+        let mut recorder = Recorder::new();
+        // Every 5 ms, one SYNC 12 ms late at 50 ms (a probe stall around it), one 9 ms late
+        // at 100 ms (no stall near).
+        let mut times: Vec<u64> = (0..40).map(|k| k * cycle).collect();
+        times.retain(|&t| t != 45_000_000 && t != 95_000_000);
+        recorder.on_syncs(times, cycle);
+        recorder.on_probe(vec![(40_000_000, 49_000_000)]);
+        let summary = recorder.summarise(0, 200 * cycle, PERIOD);
+        let sync = summary.sync.expect("syncs were recorded");
+        assert_eq!(sync.period.p50_ns, cycle);
+        assert_eq!(sync.period.max_ns, 2 * cycle);
+        assert_eq!(sync.late, 2);
+        let near = sync.late_near_cpu_stall.unwrap();
+        assert_eq!((near.losses, near.near), (2, 1));
     }
 }

@@ -240,6 +240,30 @@ pub fn markdown(run: &RunReport) -> String {
             100.0 * steal.by_chance
         );
     }
+    if let Some(sync) = &s.sync {
+        let _ = writeln!(
+            out,
+            "SYNC period ({} ms bus, as a bus member of the bench receives it, its own \
+             scheduling included): p50 {} ms, p99 {} ms, max {} ms over {} intervals; {} over \
+             1.5 cycles{}.\n",
+            ms(sync.cycle_ns),
+            ms(sync.period.p50_ns),
+            ms(sync.period.p99_ns),
+            ms(sync.period.max_ns),
+            sync.period.samples,
+            sync.late,
+            match sync.late_near_cpu_stall {
+                Some(near) => format!(
+                    ", {} of them within {} ms of a stall of one CPU (by chance {:.0} %), {} not",
+                    near.near,
+                    crate::record::STALL_MARGIN_NS / 1_000_000,
+                    100.0 * near.by_chance,
+                    near.losses - near.near
+                ),
+                None => String::new(),
+            }
+        );
+    }
     let _ = writeln!(
         out,
         "Targets: end-to-end p99 ≤ 1 ms {} (p99 {} ms); no missed cycle in {} {} ({} missed). \
