@@ -13,10 +13,11 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use vservo_messages::iceoryx2::prelude::ZeroCopySend;
 use vservo_messages::{
-    DEFAULT_NAMESPACE, GoalKind, JointsCommand, JointsRequest, JointsResponse, LawCode,
-    MessageError, OperatorCommand, OperatorRequest, OperatorResponse, Services, drives_mode_name,
-    open_node,
+    CommandService, DEFAULT_NAMESPACE, GoalKind, JointsCommand, JointsRequest, JointsResponse,
+    LawCode, MessageError, OperatorCommand, OperatorRequest, OperatorResponse, Services,
+    drives_mode_name, open_node,
 };
 
 pub use input::{FeatureGoal, FeaturesError, PoseError, parse_pose, read_features};
@@ -259,38 +260,57 @@ fn prepare(command: &Command) -> Result<Prepared, CtlError> {
     })
 }
 
+/// Sends `request` on the command service `open` gives (answered by `who`) in `namespace`
+/// and waits up to `timeout` for the answer. Nothing is sent without a server.
+fn call_service<Req, Resp>(
+    namespace: &str,
+    who: &'static str,
+    open: impl FnOnce(&Services) -> Result<CommandService<Req, Resp>, MessageError>,
+    request: Req,
+    timeout: Duration,
+) -> Result<Resp, CtlError>
+where
+    Req: std::fmt::Debug + ZeroCopySend + Copy + Default + 'static,
+    Resp: std::fmt::Debug + ZeroCopySend + Copy + Default + 'static,
+{
+    let (node, _) = open_node("vservoctl")?;
+    let services = Services::new(&node, namespace);
+    let service = open(&services)?;
+    if !service.has_server() {
+        return Err(CtlError::NotRunning {
+            who,
+            service: service.name().to_owned(),
+        });
+    }
+    let client = service.client()?;
+    client.call(request, timeout).map_err(|error| match error {
+        MessageError::NoAnswer { service, .. } => CtlError::NoAnswer {
+            who,
+            service,
+            timeout_ms: timeout.as_millis() as u64,
+        },
+        MessageError::NoServer { service } => CtlError::NotRunning { who, service },
+        other => other.into(),
+    })
+}
+
 /// Sends `command` to the joint driver of `namespace` and waits for its answer.
 fn call_joints(
     namespace: &str,
     command: JointsCommand,
     timeout: Duration,
 ) -> Result<JointsResponse, CtlError> {
-    let (node, _) = open_node("vservoctl")?;
-    let services = Services::new(&node, namespace);
-    let service = services.joints_commands()?;
-    if !service.has_server() {
-        return Err(CtlError::NotRunning {
-            who: JOINT_DRIVER,
-            service: service.name().to_owned(),
-        });
-    }
     let request = JointsRequest {
         command: command as u32,
         ..JointsRequest::default()
     };
-    let client = service.client()?;
-    client.call(request, timeout).map_err(|error| match error {
-        MessageError::NoAnswer { service, .. } => CtlError::NoAnswer {
-            who: JOINT_DRIVER,
-            service,
-            timeout_ms: timeout.as_millis() as u64,
-        },
-        MessageError::NoServer { service } => CtlError::NotRunning {
-            who: JOINT_DRIVER,
-            service,
-        },
-        other => other.into(),
-    })
+    call_service(
+        namespace,
+        JOINT_DRIVER,
+        |services: &Services<'_>| services.joints_commands(),
+        request,
+        timeout,
+    )
 }
 
 /// Sends `request` to the controller of `namespace` and waits for its answer.
@@ -299,24 +319,13 @@ fn call(
     request: OperatorRequest,
     timeout: Duration,
 ) -> Result<OperatorResponse, CtlError> {
-    let (node, _) = open_node("vservoctl")?;
-    let services = Services::new(&node, namespace);
-    let service = services.operator()?;
-    if !service.has_server() {
-        return Err(CtlError::NotRunning {
-            who: CONTROLLER,
-            service: service.name().to_owned(),
-        });
-    }
-    let client = service.client()?;
-    client.call(request, timeout).map_err(|error| match error {
-        MessageError::NoAnswer { service, .. } => CtlError::NoAnswer {
-            who: CONTROLLER,
-            service,
-            timeout_ms: timeout.as_millis() as u64,
-        },
-        other => other.into(),
-    })
+    call_service(
+        namespace,
+        CONTROLLER,
+        |services: &Services<'_>| services.operator(),
+        request,
+        timeout,
+    )
 }
 
 /// Clap's message (several lines: the problem, the missing arguments, tips, usage) as one
