@@ -17,6 +17,25 @@ use std::process::{Child, ChildStdout, Command, Stdio};
 use iceoryx2::prelude::{Node, ZeroCopySend, ipc};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 
+/// The Python of the venv with python-canopen and python-can (`tests/hil/install-deps` makes
+/// it, `target/hil-peers`): the CiA 402 peers and the candump decoder we did not write.
+pub fn peers_python() -> PathBuf {
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target/hil-peers/bin/python3");
+    assert!(
+        venv.exists(),
+        "{} is missing: tests/hil/install-deps makes it (python-canopen from PyPI)",
+        venv.display()
+    );
+    venv
+}
+
+/// A script of `tests/hil/peers/`.
+pub fn peer_script(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("peers")
+        .join(name)
+}
+
 /// Environment variable that turns the HIL tests into no-ops on a machine without the bench.
 pub const SKIP_VARIABLE: &str = "VSERVO_HIL_SKIP";
 

@@ -7,11 +7,10 @@
 #![allow(clippy::needless_range_loop)] // joint indices address parallel arrays
 
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
 
 use vservo_can::SocketCanTransport;
-use vservo_hil_tests::{BUS_A, exclusive_devices, require_can};
+use vservo_hil_tests::{BUS_A, exclusive_devices, peer_script, peers_python, require_can};
 use vservo_joints::MAX_JOINTS;
 use vservo_joints::clock::MonotonicClock;
 use vservo_joints::config::JointsConfig;
@@ -23,20 +22,6 @@ use vservo_joints_rig::scenarios;
 /// Python drive answers in milliseconds.
 const WINDOW_MS: u64 = 1000;
 const JOINTS: usize = 2;
-
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn python() -> PathBuf {
-    let venv = workspace().join("target/hil-peers/bin/python3");
-    assert!(
-        venv.exists(),
-        "{} is missing: tests/hil/install-deps makes it (python-canopen from PyPI)",
-        venv.display()
-    );
-    venv
-}
 
 /// The A255's first joints, with time-outs for a Python drive in a TCG guest.
 fn config() -> JointsConfig {
@@ -64,8 +49,8 @@ struct PythonDrive {
 
 impl PythonDrive {
     fn start(node: u8, position: i32, vendor: u32) -> Self {
-        let mut child = Command::new(python())
-            .arg(workspace().join("tests/hil/peers/cia402_drive.py"))
+        let mut child = Command::new(peers_python())
+            .arg(peer_script("cia402_drive.py"))
             .args(["--channel", BUS_A, "--node", &node.to_string()])
             .args(["--position", &position.to_string()])
             .args(["--vendor", &format!("{vendor:#x}")])
@@ -271,8 +256,8 @@ fn peers_python_canopen_master_drives_the_simulated_drive_in_csp() {
     )
     .unwrap();
     let counts = 20_000;
-    let output = Command::new(python())
-        .arg(workspace().join("tests/hil/peers/cia402_master.py"))
+    let output = Command::new(peers_python())
+        .arg(peer_script("cia402_master.py"))
         .args(["--channel", BUS_A, "--node", &cfg.node_id.to_string()])
         .args(["--move", &counts.to_string(), "--steps", "100"])
         .output()

@@ -219,4 +219,53 @@ fn joints_candump_log_follows_the_spec() {
         "median {median} s, cycle {period} s"
     );
     assert!(mean >= 0.95 * period, "mean {mean} s, cycle {period} s");
+
+    // The same log read by code we did not write (python-can's candump reader,
+    // python-canopen's tables): the same SYNCs, every cycle complete, every SDO answered.
+    let output = std::process::Command::new(vservo_hil_tests::peers_python())
+        .arg(vservo_hil_tests::peer_script("decode_candump.py"))
+        .arg(&log_path)
+        .arg("--nodes")
+        .arg(
+            nodes
+                .iter()
+                .map(|n| n.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        )
+        .arg("--master")
+        .arg(config.heartbeat.master_node_id.to_string())
+        .arg("--between")
+        .arg(format!(
+            "{:#x},{:#x}",
+            candump_log::START_MARKER,
+            candump_log::END_MARKER
+        ))
+        .output()
+        .expect("the decoder runs");
+    let text = String::from_utf8_lossy(&output.stdout);
+    let report: serde_json::Value =
+        serde_json::from_str(text.trim()).unwrap_or_else(|error| panic!("{error}: {text:?}"));
+    eprintln!("independent decoder: {report}");
+
+    assert!(output.status.success(), "{}", report["problems"]);
+    assert_eq!(report["syncs"], syncs.len());
+    assert_eq!(report["cycles_checked"], syncs.len() - 1);
+    assert_eq!(report["sdo_aborts"], 0);
+    assert!(report["sdo_requests"].as_u64().unwrap() > 0);
+    assert_eq!(
+        report["nmt_commands"][0][0], "RESET COMMUNICATION",
+        "bring-up resets communication first"
+    );
+    for node in &nodes {
+        assert_eq!(
+            report["heartbeats"][node.to_string()],
+            "OPERATIONAL",
+            "node {node}"
+        );
+    }
+    assert_eq!(
+        report["heartbeats"][config.heartbeat.master_node_id.to_string()],
+        "OPERATIONAL"
+    );
 }
