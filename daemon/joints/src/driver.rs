@@ -7,7 +7,9 @@
 use vservo_can::{CanError, CanTransport};
 
 use crate::MAX_JOINTS;
-use crate::master::{BusStats, CycleReport, EnableError, Fault, Master, MasterMode, MotionRequest};
+use crate::master::{
+    BringUpError, BusStats, CycleReport, EnableError, Fault, Master, MasterMode, MotionRequest,
+};
 use vservo_canopen::state::DriveState;
 
 /// One set point from the visual loop.
@@ -374,12 +376,12 @@ impl<T: CanTransport> JointDriver<T> {
 
     /// The operator's fault reset ([`Master::fault_reset`]): the drives return to standby,
     /// and an [`enable`](Self::enable) is still needed. Returns whether a fault was latched.
-    pub fn fault_reset(&mut self) -> bool {
-        let reset = self.master.fault_reset();
+    pub fn fault_reset(&mut self) -> Result<bool, BringUpError> {
+        let reset = self.master.fault_reset()?;
         if reset {
             self.require_new_session();
         }
-        reset
+        Ok(reset)
     }
 
     /// The operator's disable: a controlled stop (as after a stale stream), then every

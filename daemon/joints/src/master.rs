@@ -486,6 +486,9 @@ struct Drive {
     state_since_cycle: u64,
     /// The position is referenced: no homing in its profile, or homed since bring-up.
     referenced: bool,
+    /// A boot-up came after bring-up (the drive reset itself: power loss): it lost its
+    /// configuration, and a fault reset configures it again.
+    rebooted: bool,
     /// This homing run reported "homing attained".
     homed: bool,
 }
@@ -1086,6 +1089,9 @@ impl<T: CanTransport> Master<T> {
             if let Some(joint) = self.joint_of(node) {
                 let drive = &mut self.drives[joint];
                 drive.last_heartbeat_ns = now;
+                if !self.bringing_up && state == NmtState::BootUp {
+                    drive.rebooted = true;
+                }
                 // At bring-up a heartbeat may still tell of pre-operational from before NMT
                 // start; the state is judged only from heartbeats sent afterwards.
                 drive.heartbeat_state = (!self.bringing_up).then_some(state);
@@ -1616,17 +1622,37 @@ impl<T: CanTransport> Master<T> {
 
     /// The operator's fault reset: clears the latched fault and walks every drive back to
     /// Switched On (the fault-reset edge of bit 7 for those in Fault) — `Resetting`, then
-    /// `Standby`; [`enable`](Self::enable) is still needed. Returns whether a fault was
-    /// latched (without one nothing changes).
-    pub fn fault_reset(&mut self) -> bool {
+    /// `Standby`; [`enable`](Self::enable) is still needed. A drive that booted again since
+    /// bring-up is configured again first, as at bring-up (SDO, between two cycles; the
+    /// drives are quick-stopped), and started. Returns whether a fault was latched (without
+    /// one nothing changes); a drive that cannot be configured keeps the fault.
+    pub fn fault_reset(&mut self) -> Result<bool, BringUpError> {
         if self.mode != MasterMode::Fault {
-            return false;
+            return Ok(false);
+        }
+        for joint in 0..self.joints {
+            if !self.drives[joint].rebooted {
+                continue;
+            }
+            tracing::info!(
+                joint = self.joint_config(joint).name,
+                "the drive booted again: configuring it as at bring-up"
+            );
+            self.configure(joint)?;
+            let node = self.drives[joint].node;
+            self.send(&NmtCommand::Start.frame(node))?;
+            let now = self.clock.now_ns();
+            let drive = &mut self.drives[joint];
+            drive.rebooted = false;
+            drive.heartbeat_state = None;
+            drive.last_heartbeat_ns = now;
+            drive.missing_tpdo_cycles = 0;
         }
         tracing::info!(fault = ?self.fault, "operator fault reset");
         self.fault = None;
         self.foreign_master = None;
         self.enter(MasterMode::Resetting);
-        true
+        Ok(true)
     }
 
     /// The operator's disable (the joints at rest): every drive back to Switched On

@@ -138,13 +138,11 @@ fn handle_command<T: CanTransport>(
             Ok(()) => (true, Text::default()),
             Err(error) => refused(&error.to_string()),
         },
-        Some(JointsCommand::FaultReset) => {
-            if driver.fault_reset() {
-                (true, Text::default())
-            } else {
-                refused("no fault latched")
-            }
-        }
+        Some(JointsCommand::FaultReset) => match driver.fault_reset() {
+            Ok(true) => (true, Text::default()),
+            Ok(false) => refused("no fault latched"),
+            Err(error) => refused(&error.to_string()),
+        },
     };
     tracing::info!(
         command = request.command,

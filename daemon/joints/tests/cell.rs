@@ -137,3 +137,12 @@ fn homing_references_the_joints_before_they_may_servo() {
         bus(),
     );
 }
+
+#[test]
+fn a_rebooted_drive_is_configured_again_by_the_fault_reset() {
+    scenarios::a_rebooted_drive_is_configured_again_by_the_fault_reset(
+        "crs-a255.toml",
+        WINDOW_MS,
+        bus(),
+    );
+}

@@ -487,7 +487,7 @@ fn recover<T: CanTransport, C: CanTransport>(driver: &mut JointDriver<T>, cell: 
         driver.enable().is_err(),
         "enable refused with a latched fault"
     );
-    assert!(driver.fault_reset());
+    assert!(driver.fault_reset().unwrap());
     cycle_until(driver, MasterMode::Standby, 50);
     for _ in 0..10 {
         assert_eq!(driver.cycle().unwrap().mode, MasterMode::Standby);
@@ -1208,7 +1208,7 @@ pub fn a_restarted_driver_leaves_a_faulted_drive_disabled<T: CanTransport + Send
     }
     assert!(matches!(driver.enable(), Err(EnableError::Faulted(_))));
 
-    assert!(driver.fault_reset(), "the operator's fault reset");
+    assert!(driver.fault_reset().unwrap(), "the operator's fault reset");
     cycle_until(&mut driver, MasterMode::Standby, 50);
     for _ in 0..cell.config.cycles_for_ms(500) {
         assert_eq!(driver.cycle().unwrap().mode, MasterMode::Standby);
@@ -1541,4 +1541,25 @@ pub fn homing_references_the_joints_before_they_may_servo<T: CanTransport + Send
         "{fault:?}"
     );
     assert!(!driver.states().referenced);
+}
+
+/// A drive that reset itself (a power loss: boot-up, pre-operational, unconfigured) latches a
+/// fault; the operator's fault reset configures it again as bring-up did, and the enable
+/// brings every drive back, the rebooted one following set points again.
+pub fn a_rebooted_drive_is_configured_again_by_the_fault_reset<T: CanTransport + Send + 'static>(
+    config_name: &str,
+    window_ms: u64,
+    open: impl FnMut() -> T + 'static,
+) {
+    let (cell, mut driver) = bring_up(config(config_name, window_ms), open);
+    let rebooted = 1;
+    cell.drives.amplifiers[rebooted].inject(|i| i.reboot = true);
+    let fault = loop {
+        if let Some(fault) = driver.cycle().unwrap().fault {
+            break fault;
+        }
+        assert!(driver.states().cycle < 500, "the reboot went unseen");
+    };
+    assert_eq!(fault.joint, rebooted, "{fault:?}");
+    recover(&mut driver, &cell);
 }

@@ -64,6 +64,9 @@ pub struct Injection {
     pub read_only: Option<Address>,
     /// The servo stops following (a jammed joint): a following error builds up.
     pub stalled: bool,
+    /// A power loss: the drive boots again (boot-up message, pre-operational, its PDOs and
+    /// heartbeat unconfigured, Switch On Disabled), keeping its position. Taken once.
+    pub reboot: bool,
 }
 
 /// What a test can observe of a running amplifier.
@@ -494,8 +497,14 @@ impl<T: CanTransport> Amplifier<T> {
             let mut injection = lock(&self.injection);
             let snapshot = injection.clone();
             injection.emergency = None;
+            injection.reboot = false;
             snapshot
         };
+        if injection.reboot {
+            self.state = DriveState::SwitchOnDisabled;
+            self.faulted = false;
+            self.boot()?;
+        }
         if let Some(code) = injection.emergency {
             let emcy = Emergency {
                 code,
