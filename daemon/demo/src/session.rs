@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use vservo_launcher::StopFlag;
 use vservo_messages::iceoryx2::node::Node;
-use vservo_messages::iceoryx2::prelude::ipc;
+use vservo_messages::iceoryx2::prelude::{ZeroCopySend, ipc};
 use vservo_messages::{
     CommandClient, ControllerState, ControllerStatus, DrivesMode, GoalKind, Inlet, JointsCommand,
     JointsRequest, JointsResponse, LawCode, MessageError, OperatorCommand, OperatorRequest,
@@ -25,6 +25,27 @@ const START_RETRY: Duration = Duration::from_secs(3);
 const ENABLE_WAIT: Duration = Duration::from_secs(5);
 /// Poll period for truth and features (the cell publishes at 100 Hz).
 pub const POLL: Duration = Duration::from_millis(5);
+
+/// One request on `client`, waiting up to [`SERVER_WAIT`] for its server to appear (the
+/// process may have become ready a moment before it opened the service).
+fn call_when_served<Req, Resp>(
+    client: &CommandClient<Req, Resp>,
+    request: Req,
+) -> Result<Resp, MessageError>
+where
+    Req: std::fmt::Debug + ZeroCopySend + Copy + Default + 'static,
+    Resp: std::fmt::Debug + ZeroCopySend + Copy + Default + 'static,
+{
+    let began = Instant::now();
+    loop {
+        match client.call(request, CALL_TIMEOUT) {
+            Err(MessageError::NoServer { .. }) if began.elapsed() < SERVER_WAIT => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            other => return other,
+        }
+    }
+}
 
 pub struct Session {
     truth_service: String,
@@ -64,15 +85,7 @@ impl Session {
         name: &'static str,
         request: OperatorRequest,
     ) -> Result<ControllerStatus, DemoError> {
-        let began = Instant::now();
-        let response = loop {
-            match self.operator.call(request, CALL_TIMEOUT) {
-                Err(MessageError::NoServer { .. }) if began.elapsed() < SERVER_WAIT => {
-                    std::thread::sleep(Duration::from_millis(50));
-                }
-                other => break other?,
-            }
-        };
+        let response = call_when_served(&self.operator, request)?;
         if response.accepted == 0 {
             return Err(DemoError::Refused {
                 command: name,
@@ -89,15 +102,7 @@ impl Session {
             command: JointsCommand::Enable as u32,
             ..JointsRequest::default()
         };
-        let began = Instant::now();
-        let response = loop {
-            match self.drives.call(request, CALL_TIMEOUT) {
-                Err(MessageError::NoServer { .. }) if began.elapsed() < SERVER_WAIT => {
-                    std::thread::sleep(Duration::from_millis(50));
-                }
-                other => break other?,
-            }
-        };
+        let response = call_when_served(&self.drives, request)?;
         if response.accepted == 0 {
             return Err(DemoError::Refused {
                 command: "enable",

@@ -493,6 +493,14 @@ struct Drive {
     homed: bool,
 }
 
+/// The next command towards Operation Enabled, never the fault-reset edge: a drive that
+/// faults on the way latches (see `supervise`), only the operator's fault reset resets it.
+fn enable_step(state: DriveState, last: u16) -> Command {
+    state::next_enable_command(state, last)
+        .filter(|command| *command != Command::FaultReset)
+        .unwrap_or(Command::EnableOperation)
+}
+
 /// Modes of operation (0x6060).
 const MODE_HOMING: i8 = 6;
 const MODE_CSP: i8 = 8;
@@ -1243,9 +1251,7 @@ impl<T: CanTransport> Master<T> {
                         state::next_switch_on_command(drive.state, drive.controlword, false)
                             .unwrap_or(Command::SwitchOn)
                     } else {
-                        state::next_enable_command(drive.state, drive.controlword)
-                            .filter(|command| *command != Command::FaultReset)
-                            .unwrap_or(Command::EnableOperation)
+                        enable_step(drive.state, drive.controlword)
                     };
                     let mut word = command.controlword();
                     // Bit 4 rises once the drive is in Operation Enabled: the start.
@@ -1263,10 +1269,7 @@ impl<T: CanTransport> Master<T> {
                         drive.motion = seeded;
                     }
                     // A drive that faults now latches (see `supervise`): no reset here.
-                    let command = state::next_enable_command(drive.state, drive.controlword)
-                        .filter(|command| *command != Command::FaultReset)
-                        .unwrap_or(Command::EnableOperation);
-                    drive.controlword = command.controlword();
+                    drive.controlword = enable_step(drive.state, drive.controlword).controlword();
                 }
                 MasterMode::Operational => {
                     match request {
@@ -1548,19 +1551,21 @@ impl<T: CanTransport> Master<T> {
             _ => return Err(EnableError::Busy),
         }
         self.every_drive_switched_on()?;
-        let homing: Vec<usize> = (0..self.joints)
-            .filter(|&joint| self.joint_config(joint).profile.homing.is_some())
-            .collect();
-        if homing.is_empty() {
+        let homes =
+            |master: &Self, joint: usize| master.joint_config(joint).profile.homing.is_some();
+        if !(0..self.joints).any(|joint| homes(self, joint)) {
             return Err(EnableError::NothingToHome);
         }
-        for &joint in &homing {
+        for joint in 0..self.joints {
+            if !homes(self, joint) {
+                continue;
+            }
             self.write(joint, 0x6060, 0, Value::i8(MODE_HOMING))?;
             self.await_mode(joint, MODE_HOMING)?;
             self.drives[joint].homed = false;
             self.drives[joint].referenced = false;
         }
-        tracing::info!(joints = ?homing, "operator homing");
+        tracing::info!("operator homing");
         self.enter(MasterMode::Homing);
         Ok(())
     }
