@@ -265,18 +265,28 @@ pub struct StreamEnd {
 /// by cycles: counted from the cycle that wrote the last set point, every state is Fresh
 /// for `stale_cycles` cycles, then Holding until `stop_cycles`, then Stopped. `states` are
 /// those from before the stream ended until before anything resumes it; the stream's end
-/// is the first Holding state. A state lost by the subscriber is no error (each one names
-/// its own cycle and the cycle it counts from), but one Holding and one Stopped must be seen.
+/// is the first Holding state counted from the last set point that was held. A hold the
+/// stream came back from (the controller's own stop set points arriving after the driver
+/// already held, both stale after the same 50 ms) is not the end. A state lost by the
+/// subscriber is no error (each one names its own cycle and the cycle it counts from), but
+/// one Holding and one Stopped must be seen.
 pub fn stream_end(
     states: &[StateSample],
     stale_cycles: u64,
     stop_cycles: u64,
 ) -> Result<StreamEnd, String> {
+    let holding = |s: &&StateSample| s.stream == Some(JointStreamState::Holding);
+    let applied_cycle = states
+        .iter()
+        .rev()
+        .find(holding)
+        .ok_or("never Holding")?
+        .applied_cycle;
     let first_holding = states
         .iter()
-        .find(|s| s.stream == Some(JointStreamState::Holding))
-        .ok_or("never Holding")?;
-    let applied_cycle = first_holding.applied_cycle;
+        .filter(holding)
+        .find(|s| s.applied_cycle == applied_cycle)
+        .expect("the last Holding state is one");
     if applied_cycle == 0 {
         return Err(format!("Holding before any set point: {first_holding:?}"));
     }
@@ -427,6 +437,20 @@ mod tests {
                 _ => state(cycle, 10, Stopped),
             })
             .collect()
+    }
+
+    #[test]
+    fn a_hold_the_stream_came_back_from_is_not_its_end() {
+        use JointStreamState::{Fresh, Holding};
+        // Held at cycles 1-2 (last set point at cycle -2), then set points again up to 10.
+        let mut states = vec![
+            state(1, 0, Holding),
+            state(2, 0, Holding),
+            state(3, 3, Fresh),
+        ];
+        states.extend(ended_stream().into_iter().filter(|s| s.cycle > 3));
+        let end = stream_end(&states, 3, 8).unwrap();
+        assert_eq!((end.applied_cycle, end.holding_cycle), (10, 13));
     }
 
     #[test]
